@@ -1,0 +1,31 @@
+"""loopdiff: exact, differentiable Loop subdivision limit surfaces for PyTorch.
+
+Evaluates the limit surface of Loop subdivision exactly at any ``(face, u, v)`` as a linear map
+of the control vertices (J. Stam, *Evaluation of Loop Subdivision Surfaces*, 1998), with
+derivatives, normals and curvature, and gradients to the vertices and to the parameters.
+
+>>> import loopdiff
+>>> surf = loopdiff.LoopSurface(faces)                     # doctest: +SKIP
+>>> pts = surf(vertices, face, uv)                         # doctest: +SKIP
+"""
+
+from .eigen import Eigenstructure, eigenstructure
+from .errors import ParameterError, TopologyError, UnsupportedTopologyError
+from .module import LimitEvaluation, LoopSurface
+from .subdivision import subdivide
+from .topology import MeshTopology
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Eigenstructure",
+    "LimitEvaluation",
+    "LoopSurface",
+    "MeshTopology",
+    "ParameterError",
+    "TopologyError",
+    "UnsupportedTopologyError",
+    "__version__",
+    "eigenstructure",
+    "subdivide",
+]

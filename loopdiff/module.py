@@ -1,0 +1,407 @@
+"""``LoopSurface``: the torch module.  This is where autograd meets the limit surface.
+
+A :class:`LoopSurface` is built from faces alone (topology, patch layout, tables); positions
+flow through afterwards.  Every limit quantity is linear in the control vertices,
+``x(f, u, v) = W(f, u, v) · X``, so gradients to the vertices are ``Wᵀ · grad`` (sparse gathers
+and scatters, never a dense matrix), and gradients to ``(u, v)`` come from the derivative
+basis through autograd.  dtype and device follow the ``vertices`` argument.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from torch import nn
+
+from . import rules
+from .errors import ParameterError
+from .evaluate import GroupTables, combine, group_tables, leaf_weights
+from .patches import PatchLayout
+from .sparse import SparseMatrix, apply_sparse
+from .topology import MeshTopology
+
+__all__ = ["LimitEvaluation", "LoopSurface"]
+
+_FIELDS = ("position", "du", "dv", "duu", "duv", "dvv")
+
+
+@dataclass
+class LimitEvaluation:
+    """Limit-surface quantities at ``P`` points (each ``(P, 3)`` or ``(B, P, 3)``).
+
+    ``du = ∂x/∂u`` and ``dv = ∂x/∂v`` in the face parameters of DESIGN.md §2.5; fields above the
+    requested ``order`` are ``None``.  ``normal`` is the unit normal ``du × dv / |du × dv|``,
+    exact also at extraordinary vertices.  With ``order=2`` the curvatures are available too.
+    """
+
+    position: torch.Tensor
+    du: torch.Tensor | None = None
+    dv: torch.Tensor | None = None
+    duu: torch.Tensor | None = None
+    duv: torch.Tensor | None = None
+    dvv: torch.Tensor | None = None
+    normal: torch.Tensor | None = None
+
+    def fundamental_forms(self) -> tuple[torch.Tensor, ...]:
+        """``(E, F, G, L, M, N)``, each ``(P,)`` or ``(B, P)``; needs ``order=2`` and normals."""
+        if self.duu is None or self.du is None or self.dv is None or self.normal is None:
+            raise ValueError("fundamental forms need evaluate(..., order=2, normal=True)")
+        assert self.duv is not None and self.dvv is not None
+        n = self.normal
+        dot = lambda a, b: (a * b).sum(-1)  # noqa: E731
+        return (dot(self.du, self.du), dot(self.du, self.dv), dot(self.dv, self.dv),
+                dot(self.duu, n), dot(self.duv, n), dot(self.dvv, n))
+
+    @property
+    def gaussian_curvature(self) -> torch.Tensor:
+        """``K = (LN − M²) / (EG − F²)``."""
+        e, f, g, l, m, n = self.fundamental_forms()
+        return (l * n - m * m) / (e * g - f * f)
+
+    @property
+    def mean_curvature(self) -> torch.Tensor:
+        """``H = (EN − 2FM + GL) / (2 (EG − F²))``; positive where the surface bends away from
+        the normal (a sphere with outward normals has ``H = −1/r``)."""
+        e, f, g, l, m, n = self.fundamental_forms()
+        return (e * n - 2 * f * m + g * l) / (2 * (e * g - f * f))
+
+    @property
+    def principal_curvatures(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(k1, k2)`` with ``k1 >= k2``: ``H ± sqrt(H² − K)``."""
+        h, k = self.mean_curvature, self.gaussian_curvature
+        root = torch.sqrt(torch.clamp(h * h - k, min=0))
+        return h + root, h - root
+
+
+class LoopSurface(nn.Module):
+    """Exact Loop subdivision limit surface of a fixed triangle mesh topology.
+
+    Args:
+        faces: ``(F, 3)`` vertex indices, counter-clockwise seen from outside (numpy, torch or
+            nested lists).  The mesh must be closed, manifold and consistently oriented; every
+            interior vertex needs valence >= 3.  Several connected components are fine.
+        num_vertices: number of control vertices ``V`` (default ``faces.max() + 1``); vertices
+            used by no face are allowed and do not influence the surface.
+
+    Raises:
+        TopologyError: naming the offending face, edge or vertex.
+        UnsupportedTopologyError: for meshes with boundary (not supported yet).
+
+    Example:
+        >>> import torch, trimesh
+        >>> ico = trimesh.creation.icosphere(subdivisions=1)
+        >>> surf = LoopSurface(ico.faces)
+        >>> x = torch.tensor(ico.vertices)
+        >>> face = torch.tensor([0, 1]); uv = torch.tensor([[0.2, 0.3], [0.0, 0.0]], dtype=x.dtype)
+        >>> surf(x, face, uv).shape
+        torch.Size([2, 3])
+    """
+
+    def __init__(self, faces: object, num_vertices: int | None = None) -> None:
+        super().__init__()
+        self.topology = MeshTopology.from_faces(faces, num_vertices)
+        self.layout = PatchLayout.build(self.topology)
+        self._virtual = SparseMatrix(self.layout.virtual)
+        self._tables: dict[tuple[torch.dtype, torch.device], _Tables] = {}
+        self._limit: SparseMatrix | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def faces(self) -> np.ndarray:
+        return self.topology.faces
+
+    @property
+    def num_vertices(self) -> int:
+        return self.topology.num_vertices
+
+    @property
+    def num_faces(self) -> int:
+        return self.topology.num_faces
+
+    @property
+    def valence(self) -> np.ndarray:
+        """``(V,)`` valence of every control vertex."""
+        return self.topology.valence
+
+    @property
+    def extraordinary(self) -> np.ndarray:
+        """``(V,)`` bool, vertices of valence other than 6."""
+        return self.topology.extraordinary()
+
+    def extra_repr(self) -> str:
+        ev = int(self.extraordinary.sum())
+        return (f"vertices={self.num_vertices}, faces={self.num_faces}, extraordinary={ev}, "
+                f"isolated_faces={int(self.layout.face_isolated.sum())}")
+
+    # ------------------------------------------------------------------ evaluation
+    def forward(self, vertices: torch.Tensor, face: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+        """Limit positions ``(P, 3)`` (or ``(B, P, 3)``) at ``(face, uv)``.
+
+        Args:
+            vertices: ``(V, 3)`` or ``(B, V, 3)`` control points, float32 or float64.
+            face: ``(P,)`` integer face ids.
+            uv: ``(P, 2)`` parameters with ``u, v >= 0``, ``u + v <= 1``, same dtype as
+                ``vertices``.
+        """
+        return self.evaluate(vertices, face, uv, order=0, normal=False).position
+
+    def evaluate(
+        self,
+        vertices: torch.Tensor,
+        face: torch.Tensor,
+        uv: torch.Tensor,
+        order: int = 1,
+        normal: bool = True,
+    ) -> LimitEvaluation:
+        """Positions, derivatives up to ``order`` (0, 1 or 2) and unit normals.
+
+        Returns:
+            :class:`LimitEvaluation`; fields above ``order`` are None, ``normal`` is None if not
+            requested.
+        """
+        if order not in (0, 1, 2):
+            raise ParameterError(f"order must be 0, 1 or 2, got {order!r}")
+        x, batched = self._check_vertices(vertices)
+        face_t, uv_t = self._check_params(face, uv, x)
+        rows = [0] if order == 0 else [0, 1, 2] if order == 1 else [0, 1, 2, 3, 4, 5]
+        rows_eval = rows if (order >= 1 or not normal) else [0, 1, 2]
+        values, scaled = self._evaluate(x, face_t, uv_t, rows_eval)
+        out: dict[str, torch.Tensor | None] = {}
+        for i, r in enumerate(rows):
+            out[_FIELDS[r]] = values[..., i, :]
+        if normal:
+            out["normal"] = torch.nn.functional.normalize(
+                torch.linalg.cross(scaled[..., 0, :], scaled[..., 1, :], dim=-1), dim=-1,
+                eps=torch.finfo(x.dtype).tiny)
+        res = LimitEvaluation(**out)  # type: ignore[arg-type]
+        if not batched:
+            for fl in fields(res):
+                val = getattr(res, fl.name)
+                if val is not None:
+                    setattr(res, fl.name, val[0])
+        return res
+
+    def basis(self, face: torch.Tensor, uv: torch.Tensor, derivative: str = "position",
+              dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        """The linear map ``W`` ``(P, V)`` with ``W @ vertices == surf(vertices, face, uv)``.
+
+        Args:
+            face, uv: as in :meth:`forward` (``uv`` of any float dtype; ``W`` gets ``dtype``).
+            derivative: ``"position"`` (default) or one of ``"du", "dv", "duu", "duv", "dvv"``
+                for the map of that derivative.
+
+        Returns:
+            A coalesced torch sparse COO tensor on ``uv``'s device.  Rows sum to 1 for
+            positions (affine invariance) and to 0 for derivatives.
+        """
+        if derivative not in _FIELDS:
+            raise ParameterError(f"derivative must be one of {_FIELDS}, got {derivative!r}")
+        uv_t = torch.as_tensor(uv)
+        if not uv_t.is_floating_point():
+            raise ParameterError(f"uv must be floating point, got {uv_t.dtype}")
+        dev = uv_t.device
+        probe = torch.empty((1, self.num_vertices, 3), dtype=dtype, device=dev)
+        face_t, uv_t = self._check_params(face, uv_t.to(dtype), probe)
+        row = _FIELDS.index(derivative)
+        rows = [0] if row == 0 else [0, 1, 2] if row < 3 else [0, 1, 2, 3, 4, 5]
+        tables = self._tables_for(dtype, dev)
+        p_count = face_t.shape[0]
+        idx_rows, idx_cols, vals = [], [], []
+        for g, sel, ctrl, w, _ in self._leaf_weights(tables, face_t, uv_t, rows):
+            idx_rows.append(sel[:, None].expand_as(ctrl).reshape(-1))
+            idx_cols.append(ctrl.reshape(-1))
+            vals.append(w[:, rows.index(row)].reshape(-1))
+            del g
+        total = self.num_vertices + self.layout.num_virtual
+        w_aug = torch.sparse_coo_tensor(
+            torch.stack([torch.cat(idx_rows), torch.cat(idx_cols)]), torch.cat(vals),
+            size=(p_count, total)).coalesce()
+        if self.layout.num_virtual == 0:
+            return w_aug
+        fold = sp.vstack([sp.identity(self.num_vertices, format="csr"), self.layout.virtual])
+        fold_t = torch.sparse_coo_tensor(
+            torch.from_numpy(np.stack(fold.tocoo().coords).astype(np.int64)),
+            torch.from_numpy(fold.tocoo().data), size=fold.shape, dtype=dtype, device=dev)
+        return torch.sparse.mm(w_aug, fold_t).coalesce()
+
+    def limit_points(self, vertices: torch.Tensor) -> torch.Tensor:
+        """Exact limit position of every control vertex, ``(V, 3)`` or ``(B, V, 3)``.
+
+        Uses Loop's limit mask ``(1 − nχ) p + χ Σ p_i``; vertices used by no face are returned
+        unchanged.
+        """
+        x, batched = self._check_vertices(vertices)
+        if self._limit is None:
+            self._limit = SparseMatrix(_limit_matrix(self.topology))
+        out = apply_sparse(self._limit, x)
+        return out if batched else out[0]
+
+    # ------------------------------------------------------------------ internals
+    def _tables_for(self, dtype: torch.dtype, device: torch.device) -> _Tables:
+        key = (dtype, device)
+        if key not in self._tables:
+            lay = self.layout
+            self._tables[key] = _Tables(
+                groups=[group_tables(int(n), dtype, device) for n in lay.valences],
+                controls=[torch.from_numpy(c).to(device) for c in lay.controls],
+                face_leaf=torch.from_numpy(lay.face_leaf).to(device),
+                face_isolated=torch.from_numpy(lay.face_isolated).to(device),
+                leaf_group=torch.from_numpy(lay.leaf_group).to(device),
+                leaf_row=torch.from_numpy(lay.leaf_row).to(device),
+                leaf_affine=torch.as_tensor(lay.leaf_affine, dtype=dtype, device=device),
+            )
+        return self._tables[key]
+
+    def _leaf_weights(self, tables: _Tables, face: torch.Tensor, uv: torch.Tensor,
+                      rows: list[int]):  # noqa: ANN202 - internal generator
+        """Yield ``(group, point ids, controls, W, S)`` per patch group, in face coordinates."""
+        leaf = tables.face_leaf[face]
+        if bool(self.layout.face_isolated.any()):
+            u, v = uv[:, 0], uv[:, 1]
+            j = torch.where(u + v <= 0.5, 0, torch.where(u >= 0.5, 1, torch.where(v >= 0.5, 2, 3)))
+            leaf = leaf + torch.where(tables.face_isolated[face], j, 0)
+        group = tables.leaf_group[leaf]
+        for g in torch.unique(group).tolist():
+            sel = torch.nonzero(group == g).squeeze(1)
+            lf = leaf[sel]
+            aff = tables.leaf_affine[lf]  # (P, 2, 3)
+            st = torch.einsum("pij,pj->pi", aff[:, :, :2], uv[sel]) + aff[:, :, 2]
+            st = torch.clamp(st, min=0.0)
+            w, s = leaf_weights(tables.groups[g], st, rows)
+            w = _chain_rule(w, aff[:, :, :2], rows)
+            if s.shape[1]:
+                s = _chain_rule(s, aff[:, :, :2], [1, 2])
+            ctrl = tables.controls[g][tables.leaf_row[lf]]
+            yield g, sel, ctrl, w, s
+
+    def _evaluate(self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor,
+                  rows: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        tables = self._tables_for(x.dtype, x.device)
+        if self.layout.num_virtual:
+            x = torch.cat([x, apply_sparse(self._virtual, x)], dim=-2)
+        parts, sparts, sels = [], [], []
+        for _, sel, ctrl, w, s in self._leaf_weights(tables, face, uv, rows):
+            parts.append(combine(x, ctrl, w))
+            if s.shape[1]:
+                sparts.append(combine(x, ctrl, s))
+            sels.append(sel)
+        perm = torch.cat(sels)
+        inv = torch.empty_like(perm)
+        inv[perm] = torch.arange(perm.numel(), device=perm.device)
+        values = torch.cat(parts, dim=-3).index_select(-3, inv)
+        scaled = torch.cat(sparts, dim=-3).index_select(-3, inv) if sparts else values[..., :0, :]
+        return values, scaled
+
+    def _check_vertices(self, vertices: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        if not isinstance(vertices, torch.Tensor):
+            raise ParameterError(f"vertices must be a torch.Tensor, got {type(vertices).__name__}")
+        if vertices.dtype not in (torch.float32, torch.float64):
+            raise ParameterError(f"vertices must be float32 or float64, got {vertices.dtype}")
+        if vertices.dim() not in (2, 3) or vertices.shape[-1] != 3:
+            raise ParameterError(
+                f"vertices must have shape (V, 3) or (B, V, 3), got {tuple(vertices.shape)}")
+        if vertices.shape[-2] != self.num_vertices:
+            raise ParameterError(
+                f"vertices has {vertices.shape[-2]} rows but the mesh has {self.num_vertices} "
+                f"control vertices")
+        finite = torch.isfinite(vertices).all(-1)
+        if not bool(finite.all()):
+            bad = torch.nonzero(~finite)[0].tolist()
+            raise ParameterError(f"vertices contain NaN or Inf (vertex {bad[-1]})")
+        batched = vertices.dim() == 3
+        return (vertices if batched else vertices.unsqueeze(0)), batched
+
+    def _check_params(self, face: torch.Tensor, uv: torch.Tensor,
+                      x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if not isinstance(face, torch.Tensor):
+            face = torch.as_tensor(np.asarray(face), device=x.device)
+        if not isinstance(uv, torch.Tensor):
+            uv = torch.as_tensor(np.asarray(uv), dtype=x.dtype, device=x.device)
+        if face.dtype.is_floating_point or face.dtype == torch.bool or face.is_complex():
+            raise ParameterError(f"face must be an integer tensor, got {face.dtype}")
+        if face.dim() != 1:
+            raise ParameterError(f"face must have shape (P,), got {tuple(face.shape)}")
+        if uv.dim() != 2 or uv.shape[1] != 2 or uv.shape[0] != face.shape[0]:
+            raise ParameterError(
+                f"uv must have shape (P, 2) = ({face.shape[0]}, 2), got {tuple(uv.shape)}")
+        if uv.dtype != x.dtype:
+            raise ParameterError(
+                f"uv has dtype {uv.dtype} but vertices have {x.dtype}; pass both in one dtype")
+        if face.device != x.device or uv.device != x.device:
+            raise ParameterError(
+                f"face ({face.device}), uv ({uv.device}) and vertices ({x.device}) must be on one "
+                f"device")
+        face = face.to(torch.int64)
+        if face.numel():
+            lo, hi = int(face.min()), int(face.max())
+            if lo < 0 or hi >= self.num_faces:
+                i = int(torch.nonzero((face < 0) | (face >= self.num_faces))[0])
+                raise ParameterError(
+                    f"face id {int(face[i])} at point {i} is out of range [0, {self.num_faces})")
+            bad = ~torch.isfinite(uv).all(1)
+            if bool(bad.any()):
+                i = int(torch.nonzero(bad)[0])
+                raise ParameterError(f"uv contains NaN or Inf at point {i}: {uv[i].tolist()}")
+            tol = 8 * torch.finfo(uv.dtype).eps
+            u, v = uv[:, 0].detach(), uv[:, 1].detach()
+            outside = (u < -tol) | (v < -tol) | (u + v > 1 + tol)
+            if bool(outside.any()):
+                i = int(torch.nonzero(outside)[0])
+                raise ParameterError(
+                    f"uv at point {i} = {uv[i].tolist()} is outside the triangle "
+                    f"(need u >= 0, v >= 0, u + v <= 1)")
+        return face, uv
+
+
+@dataclass
+class _Tables:
+    groups: list[GroupTables]
+    controls: list[torch.Tensor]
+    face_leaf: torch.Tensor
+    face_isolated: torch.Tensor
+    leaf_group: torch.Tensor
+    leaf_row: torch.Tensor
+    leaf_affine: torch.Tensor
+
+
+def _chain_rule(w: torch.Tensor, a: torch.Tensor, rows: list[int]) -> torch.Tensor:
+    """Map derivative rows from local ``(s, t)`` to face ``(u, v)``; ``a[p, i, j] = ∂st_i/∂uv_j``."""
+    out = []
+    get = {r: w[:, i] for i, r in enumerate(rows)}
+    a00, a01 = a[:, 0, 0, None], a[:, 0, 1, None]
+    a10, a11 = a[:, 1, 0, None], a[:, 1, 1, None]
+    for r in rows:
+        if r == 0:
+            out.append(get[0])
+        elif r == 1:
+            out.append(a00 * get[1] + a10 * get[2])
+        elif r == 2:
+            out.append(a01 * get[1] + a11 * get[2])
+        elif r == 3:
+            out.append(a00 * a00 * get[3] + 2 * a00 * a10 * get[4] + a10 * a10 * get[5])
+        elif r == 4:
+            out.append(a00 * a01 * get[3] + (a00 * a11 + a10 * a01) * get[4] + a10 * a11 * get[5])
+        else:
+            out.append(a01 * a01 * get[3] + 2 * a01 * a11 * get[4] + a11 * a11 * get[5])
+    return torch.stack(out, dim=1)
+
+
+def _limit_matrix(topo: MeshTopology) -> sp.csr_matrix:
+    """``(V, V)`` limit-position masks; identity rows for vertices used by no face."""
+    rows, cols, vals = [], [], []
+    for n in np.unique(topo.valence):
+        vs = np.flatnonzero(topo.valence == n)
+        if n == 0:
+            rows.append(vs), cols.append(vs), vals.append(np.ones(vs.size))
+            continue
+        centre, chi = rules.limit_weights(int(n))
+        ring = topo.ring[topo.ring_offsets[vs][:, None] + np.arange(n)[None, :]]
+        rows += [vs, np.repeat(vs, n)]
+        cols += [vs, ring.reshape(-1)]
+        vals += [np.full(vs.size, centre), np.full(vs.size * n, chi)]
+    n_v = topo.num_vertices
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(n_v, n_v))
