@@ -13,6 +13,7 @@ from .eigen import Eigenstructure, eigenstructure
 from .errors import ParameterError, TopologyError, UnsupportedTopologyError
 from .module import LimitEvaluation, LoopSurface
 from .subdivision import subdivide
+from .io import load_mesh, save_mesh, to_trimesh
 from .topology import MeshTopology
 
 __version__ = "0.1.0"
@@ -27,5 +28,8 @@ __all__ = [
     "UnsupportedTopologyError",
     "__version__",
     "eigenstructure",
+    "load_mesh",
+    "save_mesh",
+    "to_trimesh",
     "subdivide",
 ]

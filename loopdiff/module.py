@@ -21,6 +21,7 @@ from .errors import ParameterError
 from .evaluate import GroupTables, combine, group_tables, leaf_weights
 from .patches import PatchLayout
 from .sparse import SparseMatrix, apply_sparse
+from .tessellate import TessellationGrid, tessellation_grid
 from .topology import MeshTopology
 
 __all__ = ["LimitEvaluation", "LoopSurface"]
@@ -238,6 +239,36 @@ class LoopSurface(nn.Module):
             self._limit = SparseMatrix(_limit_matrix(self.topology))
         out = apply_sparse(self._limit, x)
         return out if batched else out[0]
+
+    def tessellation(self, level: int) -> TessellationGrid:
+        """Sample parameters and triangles of the ``level`` tessellation (topology only)."""
+        return tessellation_grid(self.topology, level)
+
+    def tessellate(
+        self, vertices: torch.Tensor, level: int, return_normals: bool = False
+    ) -> tuple[torch.Tensor, ...]:
+        """Watertight limit mesh with ``4**level`` triangles per control face.
+
+        Args:
+            vertices: ``(V, 3)`` or ``(B, V, 3)``.
+            level: subdivision depth of the sampling grid (>= 0).
+            return_normals: also return the exact unit limit normals at the sample points.
+
+        Returns:
+            ``(points, triangles)`` or ``(points, triangles, normals)``: points ``(P, 3)`` (or
+            ``(B, P, 3)``) on the limit surface, triangles ``(4**level F, 3)`` int64 on the same
+            device, counter-clockwise, seam points shared.  Differentiable in ``vertices``.
+        """
+        x, batched = self._check_vertices(vertices)
+        grid = self.tessellation(level)
+        face = torch.from_numpy(grid.face).to(x.device)
+        uv = torch.from_numpy(grid.uv).to(device=x.device, dtype=x.dtype)
+        res = self.evaluate(x if batched else x[0], face, uv, order=0, normal=return_normals)
+        tris = torch.from_numpy(grid.triangles).to(x.device)
+        if return_normals:
+            assert res.normal is not None
+            return res.position, tris, res.normal
+        return res.position, tris
 
     # ------------------------------------------------------------------ internals
     def _tables_for(self, dtype: torch.dtype, device: torch.device) -> _Tables:

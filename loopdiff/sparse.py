@@ -8,6 +8,7 @@ transpose) built once from scipy and cached per dtype and device.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -40,6 +41,12 @@ class SparseMatrix:
 def _to_torch(m: sp.csr_matrix, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     m = m.tocsr()
     m.sort_indices()
+    with warnings.catch_warnings():  # "CSR support is in beta": we use only mm and its transpose
+        warnings.simplefilter("ignore", UserWarning)
+        return _csr(m, dtype, device)
+
+
+def _csr(m: sp.csr_matrix, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     return torch.sparse_csr_tensor(  # invariants hold by construction (scipy CSR, sorted)
         torch.from_numpy(m.indptr.astype(np.int64)),
         torch.from_numpy(m.indices.astype(np.int64)),

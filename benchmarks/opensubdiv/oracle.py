@@ -21,6 +21,17 @@ Conventions (identical to loopdiff's):
   endcap="bspline"; TRIANGLES with endcap="bilinear") near extraordinary
   vertices / unresolved features are approximations and are flagged False.
 
+Known OpenSubdiv 3.5 defects that this oracle passes through unchanged
+(measured by ``selftest.py``):
+
+* On *rotated* (middle) sub-triangle patches (``result["rotated"]``) the
+  second derivatives duu, duv, dvv have the wrong sign (exactly negated);
+  first derivatives and positions are right.  Compare second derivatives
+  only where ``~rotated`` (or negate them there).
+* On GREGORY_TRIANGLE end caps the derivative weights are not the
+  derivatives of the position weights (du, dv ~1-3% off the finite
+  differences of the positions).  End caps are flagged ``exact=False``.
+
 Public API: :func:`available`, :func:`evaluate`, :func:`time_evaluation`,
 plus :func:`uniform_limit_points` (independent exact limit positions from
 uniform subdivision + Loop limit masks, used by the self test).

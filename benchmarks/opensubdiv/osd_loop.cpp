@@ -574,7 +574,7 @@ static void run(const char *inPath, const char *outPath) {
                                  &pos[3 * p], &du[3 * p], &dv[3 * p], 0, 0, 0);
                 }
                 timings.push_back(now() - ts);
-                checksum += pos[0] + du[3 * (P - 1)];   // keep the loop observable
+                if (P > 0) checksum += pos[0] + du[3 * (P - 1)];   // keep the loop observable
             }
             std::vector<double> s = timings;
             std::sort(s.begin(), s.end());

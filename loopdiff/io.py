@@ -1,0 +1,58 @@
+"""Reading control meshes and writing limit meshes through trimesh, atomically."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+__all__ = ["load_mesh", "save_mesh", "to_trimesh"]
+
+
+def _np(x: torch.Tensor | np.ndarray) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+def to_trimesh(
+    points: torch.Tensor | np.ndarray,
+    triangles: torch.Tensor | np.ndarray,
+    normals: torch.Tensor | np.ndarray | None = None,
+) -> trimesh.Trimesh:
+    """A ``trimesh.Trimesh`` with the given vertex normals (not recomputed, not merged)."""
+    mesh = trimesh.Trimesh(_np(points), _np(triangles), process=False)
+    if normals is not None:
+        mesh.vertex_normals = _np(normals)
+    return mesh
+
+
+def save_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> Path:
+    """Write ``mesh`` to ``path`` (format from the suffix) atomically: a temporary file in the
+    same folder is renamed over the target, so readers never see a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    suffix = path.suffix.lower().lstrip(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".{suffix}", dir=path.parent)
+    os.close(fd)
+    try:
+        mesh.export(tmp, file_type=suffix)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def load_mesh(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Load ``(vertices (V, 3) float64, faces (F, 3) int64)`` from a mesh file, without merging
+    or reordering anything (so vertex ids match the file)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    loaded = trimesh.load(path, process=False, force="mesh")
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise ValueError(f"{path}: no triangle faces found")
+    return np.asarray(loaded.vertices, dtype=np.float64), np.asarray(loaded.faces, dtype=np.int64)
