@@ -11,9 +11,9 @@ derivatives, normals and curvature, and gradients to the vertices and to the par
 
 from .eigen import Eigenstructure, eigenstructure
 from .errors import ParameterError, TopologyError, UnsupportedTopologyError
+from .io import load_mesh, save_mesh, to_trimesh
 from .module import LimitEvaluation, LoopSurface
 from .subdivision import subdivide
-from .io import load_mesh, save_mesh, to_trimesh
 from .topology import MeshTopology
 
 __version__ = "0.1.0"
@@ -30,6 +30,6 @@ __all__ = [
     "eigenstructure",
     "load_mesh",
     "save_mesh",
-    "to_trimesh",
     "subdivide",
+    "to_trimesh",
 ]

@@ -30,7 +30,7 @@ Stam's full eigenbasis (with the Jordan part) is still exposed for inspection an
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -218,7 +218,9 @@ def divided_power(e: np.ndarray, d: np.ndarray, m: int) -> np.ndarray:
         return np.zeros_like(big)
     with np.errstate(divide="ignore", invalid="ignore"):
         delta = np.where(big > 0, (big - small) / np.where(big > 0, big, 1.0), 0.0)
-        geo = np.where(delta > 0, -np.expm1(m * np.log1p(-delta)) / np.where(delta > 0, delta, 1), m)
+        geo = np.where(
+            delta > 0, -np.expm1(m * np.log1p(-delta)) / np.where(delta > 0, delta, 1), m
+        )
         return np.where(big > 0, big ** (m - 1) * geo, 0.0)
 
 
@@ -244,7 +246,7 @@ def _ring_block(n: int, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return w, u, ui
 
 
-@lru_cache(maxsize=None)
+@cache
 def eigenstructure(valence: int) -> Eigenstructure:
     """The eigenstructure for an interior extraordinary vertex of ``valence`` (any ``N >= 3``).
 

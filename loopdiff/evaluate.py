@@ -154,8 +154,11 @@ def _irregular_weights(
     local = torch.where(
         (k == 0)[:, None],
         torch.stack([2 * s - 1, 2 * t], 1),
-        torch.where((k == 2)[:, None], torch.stack([2 * s, 2 * t - 1], 1),
-                    torch.stack([1 - 2 * s, 1 - 2 * t], 1)),
+        torch.where(
+            (k == 2)[:, None],
+            torch.stack([2 * s, 2 * t - 1], 1),
+            torch.stack([1 - 2 * s, 1 - 2 * t], 1),
+        ),
     )
     third = torch.full_like(local, 1.0 / 3.0)
     local = torch.where(at_ev[:, None], third, local)

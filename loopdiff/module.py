@@ -53,8 +53,14 @@ class LimitEvaluation:
         assert self.duv is not None and self.dvv is not None
         n = self.normal
         dot = lambda a, b: (a * b).sum(-1)  # noqa: E731
-        return (dot(self.du, self.du), dot(self.du, self.dv), dot(self.dv, self.dv),
-                dot(self.duu, n), dot(self.duv, n), dot(self.dvv, n))
+        return (
+            dot(self.du, self.du),
+            dot(self.du, self.dv),
+            dot(self.dv, self.dv),
+            dot(self.duu, n),
+            dot(self.duv, n),
+            dot(self.dvv, n),
+        )
 
     @property
     def gaussian_curvature(self) -> torch.Tensor:
@@ -134,8 +140,10 @@ class LoopSurface(nn.Module):
 
     def extra_repr(self) -> str:
         ev = int(self.extraordinary.sum())
-        return (f"vertices={self.num_vertices}, faces={self.num_faces}, extraordinary={ev}, "
-                f"isolated_faces={int(self.layout.face_isolated.sum())}")
+        return (
+            f"vertices={self.num_vertices}, faces={self.num_faces}, extraordinary={ev}, "
+            f"isolated_faces={int(self.layout.face_isolated.sum())}"
+        )
 
     # ------------------------------------------------------------------ evaluation
     def forward(self, vertices: torch.Tensor, face: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -175,8 +183,10 @@ class LoopSurface(nn.Module):
             out[_FIELDS[r]] = values[..., i, :]
         if normal:
             out["normal"] = torch.nn.functional.normalize(
-                torch.linalg.cross(scaled[..., 0, :], scaled[..., 1, :], dim=-1), dim=-1,
-                eps=torch.finfo(x.dtype).tiny)
+                torch.linalg.cross(scaled[..., 0, :], scaled[..., 1, :], dim=-1),
+                dim=-1,
+                eps=torch.finfo(x.dtype).tiny,
+            )
         res = LimitEvaluation(**out)  # type: ignore[arg-type]
         if not batched:
             for fl in fields(res):
@@ -185,8 +195,13 @@ class LoopSurface(nn.Module):
                     setattr(res, fl.name, val[0])
         return res
 
-    def basis(self, face: torch.Tensor, uv: torch.Tensor, derivative: str = "position",
-              dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    def basis(
+        self,
+        face: torch.Tensor,
+        uv: torch.Tensor,
+        derivative: str = "position",
+        dtype: torch.dtype = torch.float64,
+    ) -> torch.Tensor:
         """The linear map ``W`` ``(P, V)`` with ``W @ vertices == surf(vertices, face, uv)``.
 
         Args:
@@ -218,14 +233,22 @@ class LoopSurface(nn.Module):
             del g
         total = self.num_vertices + self.layout.num_virtual
         w_aug = torch.sparse_coo_tensor(
-            torch.stack([torch.cat(idx_rows), torch.cat(idx_cols)]), torch.cat(vals),
-            size=(p_count, total)).coalesce()
+            torch.stack([torch.cat(idx_rows), torch.cat(idx_cols)]),
+            torch.cat(vals),
+            size=(p_count, total),
+            check_invariants=False,
+        ).coalesce()
         if self.layout.num_virtual == 0:
             return w_aug
         fold = sp.vstack([sp.identity(self.num_vertices, format="csr"), self.layout.virtual])
         fold_t = torch.sparse_coo_tensor(
             torch.from_numpy(np.stack(fold.tocoo().coords).astype(np.int64)),
-            torch.from_numpy(fold.tocoo().data), size=fold.shape, dtype=dtype, device=dev)
+            torch.from_numpy(fold.tocoo().data),
+            size=fold.shape,
+            dtype=dtype,
+            device=dev,
+            check_invariants=False,
+        )
         return torch.sparse.mm(w_aug, fold_t).coalesce()
 
     def limit_points(self, vertices: torch.Tensor) -> torch.Tensor:
@@ -286,8 +309,7 @@ class LoopSurface(nn.Module):
             )
         return self._tables[key]
 
-    def _leaf_weights(self, tables: _Tables, face: torch.Tensor, uv: torch.Tensor,
-                      rows: list[int]):  # noqa: ANN202 - internal generator
+    def _leaf_weights(self, tables: _Tables, face: torch.Tensor, uv: torch.Tensor, rows: list[int]):
         """Yield ``(group, point ids, controls, W, S)`` per patch group, in face coordinates."""
         leaf = tables.face_leaf[face]
         if bool(self.layout.face_isolated.any()):
@@ -308,8 +330,9 @@ class LoopSurface(nn.Module):
             ctrl = tables.controls[g][tables.leaf_row[lf]]
             yield g, sel, ctrl, w, s
 
-    def _evaluate(self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor,
-                  rows: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    def _evaluate(
+        self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor, rows: list[int]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         tables = self._tables_for(x.dtype, x.device)
         if self.layout.num_virtual:
             x = torch.cat([x, apply_sparse(self._virtual, x)], dim=-2)
@@ -333,11 +356,13 @@ class LoopSurface(nn.Module):
             raise ParameterError(f"vertices must be float32 or float64, got {vertices.dtype}")
         if vertices.dim() not in (2, 3) or vertices.shape[-1] != 3:
             raise ParameterError(
-                f"vertices must have shape (V, 3) or (B, V, 3), got {tuple(vertices.shape)}")
+                f"vertices must have shape (V, 3) or (B, V, 3), got {tuple(vertices.shape)}"
+            )
         if vertices.shape[-2] != self.num_vertices:
             raise ParameterError(
                 f"vertices has {vertices.shape[-2]} rows but the mesh has {self.num_vertices} "
-                f"control vertices")
+                f"control vertices"
+            )
         finite = torch.isfinite(vertices).all(-1)
         if not bool(finite.all()):
             bad = torch.nonzero(~finite)[0].tolist()
@@ -345,8 +370,9 @@ class LoopSurface(nn.Module):
         batched = vertices.dim() == 3
         return (vertices if batched else vertices.unsqueeze(0)), batched
 
-    def _check_params(self, face: torch.Tensor, uv: torch.Tensor,
-                      x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _check_params(
+        self, face: torch.Tensor, uv: torch.Tensor, x: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         if not isinstance(face, torch.Tensor):
             face = torch.as_tensor(np.asarray(face), device=x.device)
         if not isinstance(uv, torch.Tensor):
@@ -357,21 +383,25 @@ class LoopSurface(nn.Module):
             raise ParameterError(f"face must have shape (P,), got {tuple(face.shape)}")
         if uv.dim() != 2 or uv.shape[1] != 2 or uv.shape[0] != face.shape[0]:
             raise ParameterError(
-                f"uv must have shape (P, 2) = ({face.shape[0]}, 2), got {tuple(uv.shape)}")
+                f"uv must have shape (P, 2) = ({face.shape[0]}, 2), got {tuple(uv.shape)}"
+            )
         if uv.dtype != x.dtype:
             raise ParameterError(
-                f"uv has dtype {uv.dtype} but vertices have {x.dtype}; pass both in one dtype")
+                f"uv has dtype {uv.dtype} but vertices have {x.dtype}; pass both in one dtype"
+            )
         if face.device != x.device or uv.device != x.device:
             raise ParameterError(
                 f"face ({face.device}), uv ({uv.device}) and vertices ({x.device}) must be on one "
-                f"device")
+                f"device"
+            )
         face = face.to(torch.int64)
         if face.numel():
             lo, hi = int(face.min()), int(face.max())
             if lo < 0 or hi >= self.num_faces:
                 i = int(torch.nonzero((face < 0) | (face >= self.num_faces))[0])
                 raise ParameterError(
-                    f"face id {int(face[i])} at point {i} is out of range [0, {self.num_faces})")
+                    f"face id {int(face[i])} at point {i} is out of range [0, {self.num_faces})"
+                )
             bad = ~torch.isfinite(uv).all(1)
             if bool(bad.any()):
                 i = int(torch.nonzero(bad)[0])
@@ -383,7 +413,8 @@ class LoopSurface(nn.Module):
                 i = int(torch.nonzero(outside)[0])
                 raise ParameterError(
                     f"uv at point {i} = {uv[i].tolist()} is outside the triangle "
-                    f"(need u >= 0, v >= 0, u + v <= 1)")
+                    f"(need u >= 0, v >= 0, u + v <= 1)"
+                )
         return face, uv
 
 
@@ -399,7 +430,7 @@ class _Tables:
 
 
 def _chain_rule(w: torch.Tensor, a: torch.Tensor, rows: list[int]) -> torch.Tensor:
-    """Map derivative rows from local ``(s, t)`` to face ``(u, v)``; ``a[p, i, j] = ∂st_i/∂uv_j``."""
+    """Map derivative rows from local ``(s, t)`` to face ``(u, v)``; ``a[p,i,j] = ∂st_i/∂uv_j``."""
     out = []
     get = {r: w[:, i] for i, r in enumerate(rows)}
     a00, a01 = a[:, 0, 0, None], a[:, 0, 1, None]
@@ -434,5 +465,6 @@ def _limit_matrix(topo: MeshTopology) -> sp.csr_matrix:
         cols += [vs, ring.reshape(-1)]
         vals += [np.full(vs.size, centre), np.full(vs.size * n, chi)]
     n_v = topo.num_vertices
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(n_v, n_v))
+    return sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_v, n_v)
+    )

@@ -32,7 +32,9 @@ from .topology import MeshTopology
 __all__ = ["SUBFACE_MAPS", "Refinement", "refine"]
 
 #: Affine maps from a parent face's (u, v) to sub-face j's local (s, t): ``st = M @ uv + c``.
-SUBFACE_MAPS: tuple[tuple[tuple[tuple[float, float], tuple[float, float]], tuple[float, float]], ...] = (
+SUBFACE_MAPS: tuple[
+    tuple[tuple[tuple[float, float], tuple[float, float]], tuple[float, float]], ...
+] = (
     (((2.0, 0.0), (0.0, 2.0)), (0.0, 0.0)),
     (((2.0, 0.0), (0.0, 2.0)), (-1.0, 0.0)),
     (((2.0, 0.0), (0.0, 2.0)), (0.0, -1.0)),

@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "ODD_NEAR",
     "ODD_FAR",
+    "ODD_NEAR",
     "beta",
     "even_weights",
     "limit_chi",

@@ -33,8 +33,10 @@ class SparseMatrix:
         """``(M, Mᵀ)`` as torch sparse CSR tensors of ``dtype`` on ``device``."""
         key = (dtype, device)
         if key not in self._cache:
-            self._cache[key] = (_to_torch(self.matrix, dtype, device),
-                                _to_torch(self.matrix.T.tocsr(), dtype, device))
+            self._cache[key] = (
+                _to_torch(self.matrix, dtype, device),
+                _to_torch(self.matrix.T.tocsr(), dtype, device),
+            )
         return self._cache[key]
 
 

@@ -12,8 +12,9 @@ from .topology import MeshTopology
 __all__ = ["subdivide"]
 
 
-def subdivide(vertices: torch.Tensor | np.ndarray, faces: object, levels: int = 1
-              ) -> tuple[torch.Tensor | np.ndarray, np.ndarray]:
+def subdivide(
+    vertices: torch.Tensor | np.ndarray, faces: object, levels: int = 1
+) -> tuple[torch.Tensor | np.ndarray, np.ndarray]:
     """Apply ``levels`` steps of Loop subdivision (Loop's original β, as in Stam's paper).
 
     The limit surface of the result is the limit surface of the input.

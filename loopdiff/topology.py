@@ -35,7 +35,9 @@ def as_faces(faces: object, num_vertices: int | None = None) -> np.ndarray:
     except ValueError as exc:  # ragged nested lists
         raise TopologyError(f"faces must be an (F, 3) array of vertex indices: {exc}") from None
     if arr.dtype == object:
-        raise TopologyError("faces must be an (F, 3) array of vertex indices; got a ragged sequence")
+        raise TopologyError(
+            "faces must be an (F, 3) array of vertex indices; got a ragged sequence"
+        )
     if arr.ndim != 2:
         raise TopologyError(f"faces must be a 2-d (F, 3) array, got shape {arr.shape}")
     if arr.shape[1] != 3:
@@ -174,9 +176,7 @@ class MeshTopology:
         prev = hid - hid % 3 + (hid + 2) % 3
         rot = twin[prev]  # -1 where prev(h) is a boundary half-edge: the fan ends there
         has = rot >= 0
-        graph = coo_matrix(
-            (np.ones(int(has.sum())), (hid[has], rot[has])), shape=(3 * nf, 3 * nf)
-        )
+        graph = coo_matrix((np.ones(int(has.sum())), (hid[has], rot[has])), shape=(3 * nf, 3 * nf))
         _, fan = connected_components(graph, directed=True, connection="weak")
         fan_vertex = np.zeros(fan.max() + 1, dtype=np.int64)
         fan_vertex[fan] = origin

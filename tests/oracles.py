@@ -36,8 +36,9 @@ def locate_dyadic(face: int, i: int, j: int, level: int) -> tuple[int, int]:
     return f, corner
 
 
-def dyadic_limit(vertices: np.ndarray, faces: np.ndarray, points: list[tuple[int, int, int]],
-                 level: int) -> tuple[np.ndarray, np.ndarray]:
+def dyadic_limit(
+    vertices: np.ndarray, faces: np.ndarray, points: list[tuple[int, int, int]], level: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Exact limit positions and unit normals at dyadic points ``(face, i, j)`` / ``2^level``."""
     fine_v, fine_f = subdivide(np.asarray(vertices, dtype=np.float64), faces, levels=level)
     topo = MeshTopology.from_faces(fine_f, fine_v.shape[0])
