@@ -23,7 +23,7 @@ derivative for ``N = 6`` — and second derivatives are zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import torch
@@ -36,15 +36,24 @@ __all__ = ["GroupTables", "combine", "group_tables", "leaf_weights", "monomials"
 #: Exponent standing in for m = ∞ at the extraordinary vertex itself.
 _M_INFINITY = 1.0e6
 
+#: Tiles n = 1 .. TABLE_TILES use per-tile weight tables built once from the eigenstructure (the
+#: same formula as the per-point path, applied to the monomial coefficients, which is linear);
+#: deeper tiles (a fraction 4^-TABLE_TILES of the patch) evaluate the formula per point.
+TABLE_TILES = 8
+
 
 @dataclass(frozen=True, eq=False)
 class GroupTables:
-    """Torch tables of one patch group (one valence) for one dtype and device."""
+    """Torch tables of one patch group (one valence) for one dtype and device.
+
+    Monomial axes use the 5×5 grid of :func:`monomials`.
+    """
 
     valence: int
     size: int
     regular: bool
-    coeff: torch.Tensor  # regular: (6, 15, 12); irregular: (3, 6, 15, K) in eigen coordinates
+    coeff: torch.Tensor  # regular: (6, 25, 12); irregular: (3, 6, 25, K) in eigen coordinates
+    tiles: torch.Tensor | None = None  # (3, TABLE_TILES, 25, 6, K) true weights per tile
     ring_inverse: torch.Tensor | None = None  # (R, R)
     outer_inverse: torch.Tensor | None = None  # (5, 5)
     ring_ratio: torch.Tensor | None = None  # (2, R-1): d_b / Λ for Λ = 1, λ₁
@@ -58,14 +67,34 @@ class GroupTables:
     tangents: torch.Tensor | None = None  # (2, K): edge tangents at the extraordinary vertex
 
 
+_CACHE: dict[tuple[int, torch.dtype, torch.device], GroupTables] = {}
+
+
 def group_tables(valence: int, dtype: torch.dtype, device: torch.device) -> GroupTables:
-    """Build the torch tables of a valence group (6 = regular box spline)."""
+    """Torch tables of a valence group (6 = regular box spline), cached per dtype and device."""
+    key = (valence, dtype, torch.device(device))
+    if key not in _CACHE:
+        tab64 = _build_tables(valence)
+        _CACHE[key] = _cast(tab64, dtype, torch.device(device))
+    return _CACHE[key]
+
+
+def _cast(tab: GroupTables, dtype: torch.dtype, device: torch.device) -> GroupTables:
+    kw = {}
+    for f in fields(tab):
+        val = getattr(tab, f.name)
+        kw[f.name] = val.to(dtype=dtype, device=device) if isinstance(val, torch.Tensor) else val
+    return GroupTables(**kw)
+
+
+def _build_tables(valence: int) -> GroupTables:
+    """float64 CPU tables."""
 
     def t(x: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(np.ascontiguousarray(x), dtype=dtype, device=device)
+        return torch.as_tensor(np.ascontiguousarray(x), dtype=torch.float64)
 
     if valence == 6:
-        return GroupTables(6, 12, True, t(boxspline.coefficients()))
+        return GroupTables(6, 12, True, t(_grid(boxspline.coefficients())))
     es = eigenstructure(valence)
     n, r = valence, valence + 1
     d, e, g = es.ring_eigenvalues, es.outer_eigenvalues, es.coupling
@@ -78,11 +107,11 @@ def group_tables(valence: int, dtype: torch.dtype, device: torch.device) -> Grou
     tangents = np.zeros((2, n + 6))
     tangents[0, 1:r] = 2.0 / n * np.cos(2 * np.pi * i / n)
     tangents[1, 1:r] = 2.0 / n * np.cos(2 * np.pi * (i - 1) / n)
-    return GroupTables(
+    tab = GroupTables(
         valence=n,
         size=n + 6,
         regular=False,
-        coeff=t(patch_tables(es)),
+        coeff=t(_grid(patch_tables(es))),
         ring_inverse=t(es.ring_inverse),
         outer_inverse=t(es.outer_inverse),
         ring_ratio=t(d[None, 1:] / lams[:, None]),
@@ -95,50 +124,86 @@ def group_tables(valence: int, dtype: torch.dtype, device: torch.device) -> Grou
         log2_subdominant=float(np.log2(es.subdominant)),
         tangents=t(tangents),
     )
+    # Per-tile tables: the formula is linear in the monomial coefficients, so feeding the 25
+    # monomial rows through it as if they were points gives the weight table of each tile.
+    rows = list(range(6))
+    order = _ORDER[rows]
+    lam_index = (order > 0).to(torch.int64)
+    tiles = torch.zeros((3, TABLE_TILES, 25, 6, n + 6), dtype=torch.float64)
+    delta = torch.zeros((25, 6), dtype=torch.float64)
+    delta[0, 0] = 1.0  # constants live in the constant monomial of the position row
+    for k in range(3):
+        phi = tab.coeff[k].permute(1, 0, 2)  # (25, 6, K)
+        for tile in range(1, TABLE_TILES + 1):
+            m = torch.full((25,), float(tile - 1), dtype=torch.float64)
+            w = _eigen_combine(tab, phi, m, lam_index, delta)
+            sign = -1.0 if k == 1 else 1.0
+            factor = torch.tensor(
+                [(sign * 2.0**tile) ** int(p) * (es.subdominant ** (tile - 1) if p else 1.0)
+                 for p in order.tolist()], dtype=torch.float64)
+            tiles[k, tile - 1] = w * factor[None, :, None]
+    return replace(tab, tiles=tiles)
 
 
 def monomials(st: torch.Tensor) -> torch.Tensor:
-    """``(P, 15)`` monomials ``s^p t^q`` of :data:`boxspline.MONOMIALS` at ``st`` ``(P, 2)``."""
-    s, t = st[:, 0], st[:, 1]
+    """``(P, 25)`` products ``s^p t^q`` for ``p, q < 5`` (index ``5 p + q``) at ``st`` ``(P, 2)``.
+
+    The grid includes a few monomials of degree > 4 whose coefficients are zero: one broadcast
+    product is much cheaper in torch than picking the 15 quartic ones.
+    """
+    s, t = st[:, 0:1], st[:, 1:2]
+    s2, t2 = s * s, t * t
     one = torch.ones_like(s)
-    sp_ = [one, s, s * s]
-    sp_.append(sp_[2] * s)
-    sp_.append(sp_[2] * sp_[2])
-    tp = [one, t, t * t]
-    tp.append(tp[2] * t)
-    tp.append(tp[2] * tp[2])
-    return torch.stack([sp_[p] * tp[q] for p, q in boxspline.MONOMIALS], dim=1)
+    sp_ = torch.cat([one, s, s2, s2 * s, s2 * s2], dim=1)
+    tp = torch.cat([one, t, t2, t2 * t, t2 * t2], dim=1)
+    return (sp_[:, :, None] * tp[:, None, :]).reshape(-1, 25)
+
+
+def _grid(coeff: np.ndarray) -> np.ndarray:
+    """Re-index the monomial axis (-2) of box-spline tables from 15 quartic to the 5×5 grid."""
+    out = np.zeros((*coeff.shape[:-2], 25, coeff.shape[-1]))
+    for i, (p, q) in enumerate(boxspline.MONOMIALS):
+        out[..., 5 * p + q, :] = coeff[..., i, :]
+    return out
 
 
 _ORDER = torch.tensor([p + q for p, q in boxspline.DERIVATIVES])
 
 
 def leaf_weights(
-    tab: GroupTables, st: torch.Tensor, rows: list[int]
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Weights of the patch at local parameters ``st``.
+    tab: GroupTables, st: torch.Tensor, rows: list[int], scaled: bool = False
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Weights of the patch at local parameters ``st`` (derivatives in local ``(s, t)``).
 
     Args:
         tab: the group's tables.
         st: ``(P, 2)`` local parameters, extraordinary corner (if any) at ``(0, 0)``.
-        rows: derivative rows wanted (indices into :data:`boxspline.DERIVATIVES`).
+        rows: derivative rows wanted (indices into :data:`boxspline.DERIVATIVES`), sorted.
+
+        scaled: also return scaled first-derivative weights (``rows`` must contain 1 and 2).
 
     Returns:
         ``(W, S)``: ``W`` ``(P, len(rows), K)`` true weights; ``S`` ``(P, 2, K)`` first-derivative
-        weights scaled by a positive per-point factor (for normals; equal to the true ones on
-        regular patches).  ``S`` is computed only if ``rows`` contains both first derivatives.
+        weights scaled by a positive per-point factor, for normals near extraordinary vertices,
+        or None where the true first derivatives serve (regular patches, or not asked for).
     """
     if tab.regular:
-        w = torch.einsum("pm,dmk->pdk", monomials(st), tab.coeff[rows])
-        return w, w[:, [rows.index(1), rows.index(2)]] if 1 in rows and 2 in rows else w[:, :0]
-    return _irregular_weights(tab, st, rows)
+        mono = monomials(st)
+        w = (mono @ tab.coeff[rows].permute(1, 0, 2).reshape(25, -1)).view(
+            st.shape[0], len(rows), tab.size)
+        return w, None
+    w, s = _irregular_weights(tab, st, rows)
+    return w, (s if scaled else None)
 
 
 def _irregular_weights(
     tab: GroupTables, st: torch.Tensor, rows: list[int]
 ) -> tuple[torch.Tensor, torch.Tensor]:
+    assert tab.tiles is not None and tab.tangents is not None
     p_count = st.shape[0]
     dtype, device = st.dtype, st.device
+    nrow = len(rows)
+    want_normal = 1 in rows and 2 in rows
     sigma = st[:, 0] + st[:, 1]
     at_ev = sigma <= 0
     # Tile n: sigma in [2^-n, 2^{1-n}]; scaling by 2^{n-1} is exact.  Two steps avoid overflowing
@@ -154,20 +219,46 @@ def _irregular_weights(
     local = torch.where(
         (k == 0)[:, None],
         torch.stack([2 * s - 1, 2 * t], 1),
-        torch.where(
-            (k == 2)[:, None],
-            torch.stack([2 * s, 2 * t - 1], 1),
-            torch.stack([1 - 2 * s, 1 - 2 * t], 1),
-        ),
+        torch.where((k == 2)[:, None], torch.stack([2 * s, 2 * t - 1], 1),
+                    torch.stack([1 - 2 * s, 1 - 2 * t], 1)),
     )
-    third = torch.full_like(local, 1.0 / 3.0)
-    local = torch.where(at_ev[:, None], third, local)
+    local = torch.where(at_ev[:, None], torch.full_like(local, 1.0 / 3.0), local)
     k = torch.where(at_ev, 1, k)
-    m = torch.where(at_ev, torch.full_like(sigma, _M_INFINITY), (n - 1).to(dtype))
+    mono = monomials(local)
 
+    w = st.new_zeros((p_count, nrow, tab.size))
+    s_out = st.new_zeros((p_count, 2 if want_normal else 0, tab.size))
+    shallow = (n <= TABLE_TILES) & ~at_ev
+    # Shallow tiles: one table product per (k, n); their derivatives need no rescaling.
+    key = torch.where(shallow, k * TABLE_TILES + (n - 1), -1)
+    for kk in torch.unique(key[shallow]).tolist():
+        sel = torch.nonzero(key == kk).squeeze(1)
+        table = tab.tiles[kk // TABLE_TILES, kk % TABLE_TILES][:, rows].reshape(25, -1)
+        wk = (mono[sel] @ table).view(sel.numel(), nrow, tab.size)
+        w = w.index_put((sel,), wk)
+        if want_normal:
+            s_out = s_out.index_put((sel,), wk[:, [rows.index(1), rows.index(2)]])
+    deep = torch.nonzero(~shallow).squeeze(1)
+    if deep.numel():
+        wd, sd = _deep_weights(tab, mono[deep], k[deep], n[deep], at_ev[deep], rows)
+        w = w.index_put((deep,), wd)
+        if want_normal:
+            s_out = s_out.index_put((deep,), sd)
+    return w, s_out
+
+
+def _deep_weights(
+    tab: GroupTables, mono: torch.Tensor, k: torch.Tensor, n: torch.Tensor, at_ev: torch.Tensor,
+    rows: list[int],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-point eigen formula for tiles beyond the tables and at the vertex itself."""
+    assert tab.tangents is not None
+    p_count = mono.shape[0]
+    dtype, device = mono.dtype, mono.device
+    nrow = len(rows)
     want_normal = 1 in rows and 2 in rows
     all_rows = rows + ([1, 2] if want_normal else [])
-    mono = monomials(local)
+    m = torch.where(at_ev, torch.full_like(mono[:, 0], _M_INFINITY), (n - 1).to(dtype))
     phi = mono.new_zeros((p_count, len(all_rows), tab.size))
     for kk in range(3):
         sel = torch.nonzero(k == kk).squeeze(1)
@@ -177,41 +268,47 @@ def _irregular_weights(
             )
     order = _ORDER.to(device)[all_rows]
     lam_index = (order > 0).to(torch.int64)  # Λ = 1 for positions, λ₁ for derivatives
-    w_scaled = _eigen_combine(tab, phi, m, lam_index)
+    delta = (lam_index == 0).to(dtype)[None, :].expand(p_count, -1)
+    w_scaled = _eigen_combine(tab, phi, m, lam_index, delta)
 
     # True derivatives: scaled ones times sign_k^p 2^{np} λ₁^m (log space, clamped).
-    p_ord = order.to(torch.float64)
-    log2f = p_ord[None, :] * n.to(torch.float64)[:, None] + (
+    log2f = order.to(torch.float64)[None, :] * n.to(torch.float64)[:, None] + (
         (order > 0).to(torch.float64)[None, :] * m.to(torch.float64)[:, None] * tab.log2_subdominant
     )
     big = float(np.log2(torch.finfo(dtype).max)) - 1.0
     factor = torch.exp2(torch.clamp(log2f, max=big)).to(dtype)
     sign = torch.where((k == 1)[:, None] & (order % 2 == 1)[None, :], -1.0, 1.0).to(dtype)
     factor = factor * sign
-    nrow = len(rows)
     w = w_scaled[:, :nrow] * factor[:, :nrow, None]
-    if at_ev.any():
+    if bool(at_ev.any()):
         # Conventions at the vertex itself (see the module docstring).
-        assert tab.tangents is not None
-        conv = torch.zeros((len(rows), tab.size), dtype=dtype, device=device)
+        conv = torch.zeros((nrow, tab.size), dtype=dtype, device=device)
         for i, r in enumerate(rows):
             if r in (1, 2):
                 conv[i] = tab.tangents[r - 1]
         ev_rows = (order[:nrow] > 0)[None, :, None] & at_ev[:, None, None]
         w = torch.where(ev_rows, conv[None], w)
     if want_normal:
-        sgn = sign[:, nrow:, None]
-        return w, w_scaled[:, nrow:] * sgn
+        return w, w_scaled[:, nrow:] * sign[:, nrow:, None]
     return w, w[:, :0]
 
 
 def _eigen_combine(
-    tab: GroupTables, phi: torch.Tensor, m: torch.Tensor, lam_index: torch.Tensor
+    tab: GroupTables, phi: torch.Tensor, m: torch.Tensor, lam_index: torch.Tensor,
+    delta: torch.Tensor,
 ) -> torch.Tensor:
     """Apply the scaled powers of the block eigenstructure and map back to control vertices.
 
-    ``phi`` ``(P, D, K)`` are the patch weights in block-eigen coordinates (ring ``R`` first,
-    outer 5 last), ``m = n - 1`` ``(P,)``, ``lam_index`` ``(D,)`` selects ``Λ`` per row.
+    Args:
+        phi: ``(P, D, K)`` patch weights in block-eigen coordinates (ring ``R`` first, outer 5).
+        m: ``(P,)`` exponent ``n - 1``.
+        lam_index: ``(D,)`` 0 where ``Λ = 1`` (positions), 1 where ``Λ = λ₁`` (derivatives).
+        delta: ``(P, D)`` the exact coefficient of the constant mode before outer corrections
+            (1 for positions, 0 for derivatives): the eigenvalue-1 term is never computed by
+            cancellation.
+
+    Returns:
+        ``(P, D, K)`` weights scaled by ``Λ^{-m}``.
     """
     assert tab.ring_inverse is not None and tab.outer_inverse is not None
     assert tab.ring_ratio is not None and tab.outer_ratio is not None
@@ -223,8 +320,7 @@ def _eigen_combine(
     mm = m[:, None, None]
     pow_d = tab.ring_ratio[lam_index][None] ** mm  # (P, D, R-1)
     pow_e = tab.outer_ratio[lam_index][None] ** mm  # (P, D, 5)
-    delta = (lam_index == 0).to(phi.dtype)  # constants are reproduced by positions only
-    c0 = delta[None, :] - (phi_o * tab.const_coupling * pow_e).sum(-1)
+    c0 = delta - (phi_o * tab.const_coupling * pow_e).sum(-1)
     # Divided differences h_m(e, d) / Λ^m = (max/Λ)^{m-1} / Λ * (1 - ρ^m) / (1 - ρ).
     dl = tab.cross_delta[None, None]  # (1, 1, G', R-1)
     m4 = m[:, None, None, None]
@@ -239,20 +335,16 @@ def _eigen_combine(
 
 
 def combine(x: torch.Tensor, controls: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """``out[..., p, d, :] = Σ_k weights[p, d, k] x[..., controls[p, k], :]``.
+    """``out[p, d, :] = Σ_k weights[p, d, k] x[controls[p, k], :]``.
 
     Args:
-        x: ``(V, C)`` or ``(B, V, C)`` control points.
-        controls: ``(P, K)`` int64 indices into the vertex axis.
+        x: ``(V, C)`` control points (a batch folded into ``C``).
+        controls: ``(P, K)`` int64 indices into ``x``.
         weights: ``(P, D, K)``.
 
     Returns:
-        ``(P, D, C)`` or ``(B, P, D, C)``.
+        ``(P, D, C)``.
     """
-    out = None
-    for j in range(controls.shape[1]):
-        xj = x.index_select(-2, controls[:, j]).unsqueeze(-2)  # (..., P, 1, C)
-        term = weights[:, :, j, None] * xj
-        out = term if out is None else out + term
-    assert out is not None
-    return out
+    p_count, k = controls.shape
+    xg = x.index_select(0, controls.reshape(-1)).view(p_count, k, x.shape[1])
+    return torch.bmm(weights, xg)

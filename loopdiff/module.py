@@ -9,6 +9,7 @@ basis through autograd.  dtype and device follow the ``vertices`` argument.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -177,7 +178,7 @@ class LoopSurface(nn.Module):
         face_t, uv_t = self._check_params(face, uv, x)
         rows = [0] if order == 0 else [0, 1, 2] if order == 1 else [0, 1, 2, 3, 4, 5]
         rows_eval = rows if (order >= 1 or not normal) else [0, 1, 2]
-        values, scaled = self._evaluate(x, face_t, uv_t, rows_eval)
+        values, scaled = self._evaluate(x, face_t, uv_t, rows_eval, normal)
         out: dict[str, torch.Tensor | None] = {}
         for i, r in enumerate(rows):
             out[_FIELDS[r]] = values[..., i, :]
@@ -226,11 +227,11 @@ class LoopSurface(nn.Module):
         tables = self._tables_for(dtype, dev)
         p_count = face_t.shape[0]
         idx_rows, idx_cols, vals = [], [], []
-        for g, sel, ctrl, w, _ in self._leaf_weights(tables, face_t, uv_t, rows):
-            idx_rows.append(sel[:, None].expand_as(ctrl).reshape(-1))
-            idx_cols.append(ctrl.reshape(-1))
+        for c in self._leaf_weights(tables, face_t, uv_t, rows):
+            w = c.weights if c.jacobian is None else _chain_rule(c.weights, c.jacobian, rows)
+            idx_rows.append(c.points[:, None].expand_as(c.controls).reshape(-1))
+            idx_cols.append(c.controls.reshape(-1))
             vals.append(w[:, rows.index(row)].reshape(-1))
-            del g
         total = self.num_vertices + self.layout.num_virtual
         w_aug = torch.sparse_coo_tensor(
             torch.stack([torch.cat(idx_rows), torch.cat(idx_cols)]),
@@ -306,11 +307,15 @@ class LoopSurface(nn.Module):
                 leaf_group=torch.from_numpy(lay.leaf_group).to(device),
                 leaf_row=torch.from_numpy(lay.leaf_row).to(device),
                 leaf_affine=torch.as_tensor(lay.leaf_affine, dtype=dtype, device=device),
+                leaf_identity=torch.from_numpy(
+                    np.all(lay.leaf_affine == np.array([[1.0, 0, 0], [0, 1, 0]]), axis=(1, 2))
+                ).to(device),
             )
         return self._tables[key]
 
-    def _leaf_weights(self, tables: _Tables, face: torch.Tensor, uv: torch.Tensor, rows: list[int]):
-        """Yield ``(group, point ids, controls, W, S)`` per patch group, in face coordinates."""
+    def _leaf_weights(self, tables: _Tables, face: torch.Tensor, uv: torch.Tensor,
+                      rows: list[int], scaled: bool = False) -> Iterator[_Chunk]:
+        """Weights in local patch coordinates, per patch group, in chunks of points."""
         leaf = tables.face_leaf[face]
         if bool(self.layout.face_isolated.any()):
             u, v = uv[:, 0], uv[:, 1]
@@ -318,35 +323,57 @@ class LoopSurface(nn.Module):
             leaf = leaf + torch.where(tables.face_isolated[face], j, 0)
         group = tables.leaf_group[leaf]
         for g in torch.unique(group).tolist():
-            sel = torch.nonzero(group == g).squeeze(1)
-            lf = leaf[sel]
-            aff = tables.leaf_affine[lf]  # (P, 2, 3)
-            st = torch.einsum("pij,pj->pi", aff[:, :, :2], uv[sel]) + aff[:, :, 2]
-            st = torch.clamp(st, min=0.0)
-            w, s = leaf_weights(tables.groups[g], st, rows)
-            w = _chain_rule(w, aff[:, :, :2], rows)
-            if s.shape[1]:
-                s = _chain_rule(s, aff[:, :, :2], [1, 2])
-            ctrl = tables.controls[g][tables.leaf_row[lf]]
-            yield g, sel, ctrl, w, s
+            members = torch.nonzero(group == g).squeeze(1)
+            for start in range(0, members.numel(), _CHUNK):
+                sel = members[start : start + _CHUNK]
+                lf = leaf[sel]
+                aff = tables.leaf_affine[lf]  # (P, 2, 3)
+                identity = bool(tables.leaf_identity[lf].all())
+                uv_sel = uv[sel]
+                st = uv_sel if identity else (
+                    torch.einsum("pij,pj->pi", aff[:, :, :2], uv_sel) + aff[:, :, 2])
+                st = torch.clamp(st, min=0.0)
+                w, s = leaf_weights(tables.groups[g], st, rows, scaled)
+                ctrl = tables.controls[g][tables.leaf_row[lf]]
+                yield _Chunk(sel, ctrl, w, s, None if identity else aff[:, :, :2])
 
-    def _evaluate(
-        self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor, rows: list[int]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _evaluate(self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor,
+                  rows: list[int], normal: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, P, D, 3)`` values and ``(B, P, 2, 3)`` scaled first derivatives (for normals)."""
         tables = self._tables_for(x.dtype, x.device)
+        b, nv, _ = x.shape
+        xf = x.permute(1, 0, 2).reshape(nv, 3 * b)  # the batch rides along the columns
         if self.layout.num_virtual:
-            x = torch.cat([x, apply_sparse(self._virtual, x)], dim=-2)
+            xf = torch.cat([xf, apply_sparse(self._virtual, xf)], dim=0)
         parts, sparts, sels = [], [], []
-        for _, sel, ctrl, w, s in self._leaf_weights(tables, face, uv, rows):
-            parts.append(combine(x, ctrl, w))
-            if s.shape[1]:
-                sparts.append(combine(x, ctrl, s))
-            sels.append(sel)
+        for c in self._leaf_weights(tables, face, uv, rows, scaled=normal):
+            out = combine(xf, c.controls, c.weights)
+            if c.jacobian is not None:
+                out = _chain_rule(out, c.jacobian, rows)
+            parts.append(out)
+            if normal:
+                if c.scaled is None:
+                    sparts.append(out[:, 1:3])
+                else:
+                    sout = combine(xf, c.controls, c.scaled)
+                    if c.jacobian is not None:
+                        sout = _chain_rule(sout, c.jacobian, [1, 2])
+                    sparts.append(sout)
+            sels.append(c.points)
+        p_count = face.shape[0]
+        if not parts:
+            empty = x.new_zeros((b, 0, len(rows), 3))
+            return empty, x.new_zeros((b, 0, 2, 3))
         perm = torch.cat(sels)
         inv = torch.empty_like(perm)
         inv[perm] = torch.arange(perm.numel(), device=perm.device)
-        values = torch.cat(parts, dim=-3).index_select(-3, inv)
-        scaled = torch.cat(sparts, dim=-3).index_select(-3, inv) if sparts else values[..., :0, :]
+
+        def unfold(t: torch.Tensor) -> torch.Tensor:
+            t = t.index_select(0, inv)  # (P, D, 3B)
+            return t.view(p_count, t.shape[1], b, 3).permute(2, 0, 1, 3)
+
+        values = unfold(torch.cat(parts, dim=0))
+        scaled = unfold(torch.cat(sparts, dim=0)) if sparts else values[:, :, :0]
         return values, scaled
 
     def _check_vertices(self, vertices: torch.Tensor) -> tuple[torch.Tensor, bool]:
@@ -418,6 +445,18 @@ class LoopSurface(nn.Module):
         return face, uv
 
 
+_CHUNK = 1 << 15  # points per chunk: keeps temporaries in cache
+
+
+@dataclass
+class _Chunk:
+    points: torch.Tensor  # (n,) indices of the points in the query
+    controls: torch.Tensor  # (n, K)
+    weights: torch.Tensor  # (n, D, K), local coordinates
+    scaled: torch.Tensor | None  # (n, 2, K) scaled first derivatives, if they differ
+    jacobian: torch.Tensor | None  # (n, 2, 2) ∂st/∂uv, None where it is the identity
+
+
 @dataclass
 class _Tables:
     groups: list[GroupTables]
@@ -427,6 +466,7 @@ class _Tables:
     leaf_group: torch.Tensor
     leaf_row: torch.Tensor
     leaf_affine: torch.Tensor
+    leaf_identity: torch.Tensor
 
 
 def _chain_rule(w: torch.Tensor, a: torch.Tensor, rows: list[int]) -> torch.Tensor:
