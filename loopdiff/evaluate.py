@@ -226,25 +226,35 @@ def _irregular_weights(
     k = torch.where(at_ev, 1, k)
     mono = monomials(local)
 
-    w = st.new_zeros((p_count, nrow, tab.size))
-    s_out = st.new_zeros((p_count, 2 if want_normal else 0, tab.size))
     shallow = (n <= TABLE_TILES) & ~at_ev
     # Shallow tiles: one table product per (k, n); their derivatives need no rescaling.
     key = torch.where(shallow, k * TABLE_TILES + (n - 1), -1)
+    sels, parts, sparts = [], [], []
     for kk in torch.unique(key[shallow]).tolist():
         sel = torch.nonzero(key == kk).squeeze(1)
         table = tab.tiles[kk // TABLE_TILES, kk % TABLE_TILES][:, rows].reshape(25, -1)
         wk = (mono[sel] @ table).view(sel.numel(), nrow, tab.size)
-        w = w.index_put((sel,), wk)
+        sels.append(sel)
+        parts.append(wk)
         if want_normal:
-            s_out = s_out.index_put((sel,), wk[:, [rows.index(1), rows.index(2)]])
+            sparts.append(wk[:, [rows.index(1), rows.index(2)]])
     deep = torch.nonzero(~shallow).squeeze(1)
     if deep.numel():
         wd, sd = _deep_weights(tab, mono[deep], k[deep], n[deep], at_ev[deep], rows)
-        w = w.index_put((deep,), wd)
+        sels.append(deep)
+        parts.append(wd)
         if want_normal:
-            s_out = s_out.index_put((deep,), sd)
+            sparts.append(sd)
+    inv = _inverse_permutation(torch.cat(sels))
+    w = torch.cat(parts).index_select(0, inv)
+    s_out = torch.cat(sparts).index_select(0, inv) if want_normal else w[:, :0]
     return w, s_out
+
+
+def _inverse_permutation(perm: torch.Tensor) -> torch.Tensor:
+    inv = torch.empty_like(perm)
+    inv[perm] = torch.arange(perm.numel(), device=perm.device)
+    return inv
 
 
 def _deep_weights(

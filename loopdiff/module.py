@@ -445,7 +445,7 @@ class LoopSurface(nn.Module):
         return face, uv
 
 
-_CHUNK = 1 << 15  # points per chunk: keeps temporaries in cache
+_CHUNK = 1 << 16  # points per chunk: keeps temporaries in cache
 
 
 @dataclass
