@@ -95,6 +95,12 @@ def refine(topo: MeshTopology) -> Refinement:
         cols += [vs, ring.reshape(-1)]
         vals += [np.full(vs.size, centre), np.full(vs.size * n, nbr)]
 
+    # Vertices used by no face are carried along unchanged.
+    unused = np.flatnonzero(topo.valence == 0)
+    rows.append(unused)
+    cols.append(unused)
+    vals.append(np.ones(unused.size))
+
     # Odd vertices: 3/8 on the edge's endpoints, 1/8 on the two opposite vertices.
     h = np.flatnonzero(topo.twin >= 0)
     h = h[h < topo.twin[h]]  # one half-edge per interior edge
@@ -112,5 +118,6 @@ def refine(topo: MeshTopology) -> Refinement:
     )
     valid = np.zeros(n_fine, dtype=bool)
     valid[np.flatnonzero(interior_v)] = True
+    valid[unused] = True
     valid[e] = True
     return Refinement(coarse=topo, faces=faces, matrix=matrix, valid=valid)

@@ -22,6 +22,22 @@ from .errors import TopologyError, UnsupportedTopologyError
 __all__ = ["MeshTopology", "as_faces"]
 
 
+def _first_bad_face(faces: object) -> tuple[int, object] | None:
+    """First face of a nested sequence that is not three integers (for error messages)."""
+    try:
+        for f, face in enumerate(faces):  # type: ignore[attr-defined]
+            items = list(face)
+            if len(items) != 3 or not all(
+                isinstance(i, (int, np.integer)) and not isinstance(i, bool)
+                or isinstance(i, (float, np.floating)) and float(i).is_integer()
+                for i in items
+            ):
+                return f, face
+    except TypeError:
+        return None
+    return None
+
+
 def as_faces(faces: object, num_vertices: int | None = None) -> np.ndarray:
     """Check and convert face indices to an ``(F, 3)`` int64 array.
 
@@ -32,12 +48,16 @@ def as_faces(faces: object, num_vertices: int | None = None) -> np.ndarray:
         faces = faces.detach().cpu().numpy()  # type: ignore[attr-defined]
     try:
         arr = np.asarray(faces)
-    except ValueError as exc:  # ragged nested lists
-        raise TopologyError(f"faces must be an (F, 3) array of vertex indices: {exc}") from None
+    except ValueError:  # ragged nested lists
+        bad = _first_bad_face(faces)
+        where = f": face {bad[0]} is {bad[1]!r}" if bad else ""
+        raise TopologyError(f"faces must be an (F, 3) array of vertex indices{where}") from None
     if arr.dtype == object:
-        raise TopologyError(
-            "faces must be an (F, 3) array of vertex indices; got a ragged sequence"
-        )
+        bad = _first_bad_face(faces)
+        where = f"face {bad[0]} is {bad[1]!r}" if bad else "got a ragged sequence"
+        raise TopologyError(f"faces must be an (F, 3) array of integer vertex indices: {where}")
+    if arr.size == 0:
+        raise TopologyError("faces is empty: a surface needs at least one face")
     if arr.ndim != 2:
         raise TopologyError(f"faces must be a 2-d (F, 3) array, got shape {arr.shape}")
     if arr.shape[1] != 3:
@@ -45,15 +65,23 @@ def as_faces(faces: object, num_vertices: int | None = None) -> np.ndarray:
             f"faces must be triangles (F, 3); got {arr.shape[1]} vertices per face "
             f"(Loop subdivision is defined on triangle meshes only)"
         )
-    if arr.shape[0] == 0:
-        raise TopologyError("faces is empty: a surface needs at least one face")
     if arr.dtype.kind == "b" or arr.dtype.kind not in "iuf":
-        raise TopologyError(f"face indices must be integers, got dtype {arr.dtype}")
+        bad = _first_bad_face(faces)
+        f, face = bad if bad else (0, arr[0].tolist())
+        raise TopologyError(
+            f"face indices must be integers, got dtype {arr.dtype}: face {f} is {face!r}"
+        )
     if arr.dtype.kind == "f":
         bad = ~np.isfinite(arr) | (arr != np.round(arr))
         if bad.any():
             f = int(np.argwhere(bad)[0, 0])
             raise TopologyError(f"face {f} has a non-integer vertex index: {arr[f].tolist()}")
+    if arr.dtype.kind in "f" or arr.dtype == np.uint64:
+        # Check the range before the cast to int64, which would wrap huge values around.
+        huge = arr > 2**62
+        if huge.any():
+            f = int(np.argwhere(huge)[0, 0])
+            raise TopologyError(f"face {f} = {arr[f].tolist()} has an out-of-range vertex index")
     arr = arr.astype(np.int64)
     if (arr < 0).any():
         f = int(np.argwhere(arr < 0)[0, 0])
@@ -162,15 +190,6 @@ class MeshTopology:
         twin[h0], twin[h1] = h1, h0
         edges = np.stack([edge_keys // nv, edge_keys % nv], axis=1)
 
-        boundary_h = np.flatnonzero(twin < 0)
-        if boundary_h.size and not allow_boundary:
-            h = int(boundary_h[0])
-            raise UnsupportedTopologyError(
-                f"the mesh has {boundary_h.size} boundary edges (e.g. edge "
-                f"({int(origin[h])}, {int(dest[h])}) of face {h // 3}); boundaries are not "
-                f"supported yet: only closed meshes can be evaluated"
-            )
-
         # Fans: half-edges linked by the rotation h -> twin(prev(h)) around their origin.
         hid = np.arange(3 * nf)
         prev = hid - hid % 3 + (hid + 2) % 3
@@ -186,6 +205,15 @@ class MeshTopology:
             raise TopologyError(
                 f"non-manifold vertex {v}: its faces form {fans_per_vertex[v]} separate fans "
                 f"(a bow-tie); split the vertex into one copy per fan"
+            )
+
+        boundary_h = np.flatnonzero(twin < 0)
+        if boundary_h.size and not allow_boundary:
+            h = int(boundary_h[0])
+            raise UnsupportedTopologyError(
+                f"the mesh has {boundary_h.size} boundary edges (e.g. edge "
+                f"({int(origin[h])}, {int(dest[h])}) of face {h // 3}); boundaries are not "
+                f"supported yet: only closed meshes can be evaluated"
             )
 
         # Order each fan.  A fan starts at an outgoing boundary half-edge (it has no
