@@ -138,8 +138,12 @@ def case_fixed_map(v, f, points: int) -> dict:
         (y * g).sum().backward()
         times.append(time.perf_counter() - t0)
         x.grad = None
-    return {"build_seconds": build, "forward_backward_seconds": min(times),
-            "nnz_per_point": w.values().numel() / points, "peak_rss_mb": _peak_mb()}
+    return {
+        "build_seconds": build,
+        "forward_backward_seconds": min(times),
+        "nnz_per_point": w.values().numel() / points,
+        "peak_rss_mb": _peak_mb(),
+    }
 
 
 def case_subdivision(v, f, max_level: int) -> list[dict]:
@@ -165,7 +169,9 @@ def case_subdivision(v, f, max_level: int) -> list[dict]:
         s_t = torch.sparse_csr_tensor(
             torch.from_numpy(total.indptr.astype(np.int64)),
             torch.from_numpy(total.indices.astype(np.int64)),
-            torch.from_numpy(total.data), size=total.shape)
+            torch.from_numpy(total.data),
+            size=total.shape,
+        )
         x = x0.clone().requires_grad_()
         g = torch.randn(total.shape[0], 3, dtype=torch.float64)
         times = []
@@ -180,10 +186,15 @@ def case_subdivision(v, f, max_level: int) -> list[dict]:
         exact = surf(x0, torch.from_numpy(grid.face), torch.from_numpy(grid.uv)).numpy()
         approx = (total @ v)[_grid_to_subdivided(f, level, grid)]
         err = np.linalg.norm(approx - exact, axis=1)
-        rows.append({"level": level, "points": int(total.shape[0]),
-                     "forward_backward_seconds": min(times),
-                     "max_error_over_diag": float(err.max() / diag),
-                     "rms_error_over_diag": float(np.sqrt((err**2).mean()) / diag)})
+        rows.append(
+            {
+                "level": level,
+                "points": int(total.shape[0]),
+                "forward_backward_seconds": min(times),
+                "max_error_over_diag": float(err.max() / diag),
+                "rms_error_over_diag": float(np.sqrt((err**2).mean()) / diag),
+            }
+        )
     return rows
 
 
@@ -212,8 +223,12 @@ def case_opensubdiv(v, f, points: int) -> dict | None:
         return None
     face, uv = _random_params(len(f), points, 1)
     res = oracle.time_evaluation(v, f, face, uv, repeats=3)
-    return {"seconds": res["seconds_per_call"], "points_per_second": points / res["seconds_per_call"],
-            "setup_seconds": res["setup_seconds"]}
+    sec = res["seconds_per_call"]
+    return {
+        "seconds": sec,
+        "points_per_second": points / sec,
+        "setup_seconds": res["setup_seconds"],
+    }
 
 
 def _run_case(name: str, kind: str, args: dict) -> object:
@@ -250,14 +265,21 @@ def main() -> None:
     points = 100_000 if quick else 1_000_000
     meshes = _meshes(quick)
     report: dict = {
-        "machine": {"platform": platform.platform(), "processor": platform.processor(),
-                    "cpus": os.cpu_count(), "python": platform.python_version(),
-                    "threads": 1},
-        "points": points, "meshes": {},
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "threads": 1,
+        },
+        "points": points,
+        "meshes": {},
     }
     print(f"loopdiff evaluation benchmark — {points:,} random points per call, one thread\n")
-    print(f"{'mesh':22s} {'faces':>7s} {'EV faces':>8s} | {'f64 Mpt/s':>9s} {'f32 Mpt/s':>9s}"
-          f" {'OSD Mpt/s':>9s} {'OSD/f64':>7s} | {'W@X fwd+bwd s':>13s} {'peak MB':>8s}")
+    print(
+        f"{'mesh':22s} {'faces':>7s} {'EV faces':>8s} | {'f64 Mpt/s':>9s} {'f32 Mpt/s':>9s}"
+        f" {'OSD Mpt/s':>9s} {'OSD/f64':>7s} | {'W@X fwd+bwd s':>13s} {'peak MB':>8s}"
+    )
     for name, (v, f) in meshes.items():
         import loopdiff
 
@@ -268,27 +290,41 @@ def main() -> None:
         r32 = _run_case(name, "throughput", {"points": points, "dtype": "float32", **common})
         osd = _run_case(name, "opensubdiv", {"points": points, **common})
         fixed = _run_case(name, "fixed", {"points": points, **common})
-        entry = {"faces": len(f), "vertices": len(v), "faces_with_extraordinary": ev_faces,
-                 "throughput_float64": r64, "throughput_float32": r32, "opensubdiv": osd,
-                 "fixed_map": fixed}
+        entry = {
+            "faces": len(f),
+            "vertices": len(v),
+            "faces_with_extraordinary": ev_faces,
+            "throughput_float64": r64,
+            "throughput_float32": r32,
+            "opensubdiv": osd,
+            "fixed_map": fixed,
+        }
         ratio = (osd["points_per_second"] / r64["points_per_second"]) if osd else float("nan")
         osd_s = f"{osd['points_per_second'] / 1e6:9.2f}" if osd else f"{'n/a':>9s}"
-        print(f"{name:22s} {len(f):7d} {ev_faces:8d} | {r64['points_per_second'] / 1e6:9.2f} "
-              f"{r32['points_per_second'] / 1e6:9.2f} {osd_s} {ratio:7.2f} | "
-              f"{fixed['forward_backward_seconds']:13.3f} {r64['peak_rss_mb']:8.0f}")
+        print(
+            f"{name:22s} {len(f):7d} {ev_faces:8d} | {r64['points_per_second'] / 1e6:9.2f} "
+            f"{r32['points_per_second'] / 1e6:9.2f} {osd_s} {ratio:7.2f} | "
+            f"{fixed['forward_backward_seconds']:13.3f} {r64['peak_rss_mb']:8.0f}"
+        )
         report["meshes"][name] = entry
 
     name = next(iter(meshes))
     levels = 3 if quick else 4
     sub = _run_case(name, "subdivision", {"levels": levels, "quick": quick})
     v, f = meshes[name]
-    print(f"\nRepeated subdivision in torch on {name} ({len(f)} faces): the samples are the "
-          f"level-L vertices, not on the limit surface")
-    print(f"{'level':>5s} {'points':>9s} {'fwd+bwd s':>10s} {'max err/diag':>13s} "
-          f"{'rms err/diag':>13s}")
+    print(
+        f"\nRepeated subdivision in torch on {name} ({len(f)} faces): the samples are the "
+        f"level-L vertices, not on the limit surface"
+    )
+    print(
+        f"{'level':>5s} {'points':>9s} {'fwd+bwd s':>10s} {'max err/diag':>13s} "
+        f"{'rms err/diag':>13s}"
+    )
     for row in sub:
-        print(f"{row['level']:5d} {row['points']:9d} {row['forward_backward_seconds']:10.4f} "
-              f"{row['max_error_over_diag']:13.2e} {row['rms_error_over_diag']:13.2e}")
+        print(
+            f"{row['level']:5d} {row['points']:9d} {row['forward_backward_seconds']:10.4f} "
+            f"{row['max_error_over_diag']:13.2e} {row['rms_error_over_diag']:13.2e}"
+        )
     report["subdivision_baseline"] = {"mesh": name, "levels": sub}
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     tmp = RESULTS.with_suffix(".json.tmp")

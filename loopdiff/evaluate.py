@@ -139,8 +139,12 @@ def _build_tables(valence: int) -> GroupTables:
             w = _eigen_combine(tab, phi, m, lam_index, delta)
             sign = -1.0 if k == 1 else 1.0
             factor = torch.tensor(
-                [(sign * 2.0**tile) ** int(p) * (es.subdominant ** (tile - 1) if p else 1.0)
-                 for p in order.tolist()], dtype=torch.float64)
+                [
+                    (sign * 2.0**tile) ** int(p) * (es.subdominant ** (tile - 1) if p else 1.0)
+                    for p in order.tolist()
+                ],
+                dtype=torch.float64,
+            )
             tiles[k, tile - 1] = w * factor[None, :, None]
     return replace(tab, tiles=tiles)
 
@@ -190,7 +194,8 @@ def leaf_weights(
     if tab.regular:
         mono = monomials(st)
         w = (mono @ tab.coeff[rows].permute(1, 0, 2).reshape(25, -1)).view(
-            st.shape[0], len(rows), tab.size)
+            st.shape[0], len(rows), tab.size
+        )
         return w, None
     w, s = _irregular_weights(tab, st, rows)
     return w, (s if scaled else None)
@@ -200,8 +205,6 @@ def _irregular_weights(
     tab: GroupTables, st: torch.Tensor, rows: list[int]
 ) -> tuple[torch.Tensor, torch.Tensor]:
     assert tab.tiles is not None and tab.tangents is not None
-    p_count = st.shape[0]
-    dtype, device = st.dtype, st.device
     nrow = len(rows)
     want_normal = 1 in rows and 2 in rows
     sigma = st[:, 0] + st[:, 1]
@@ -219,8 +222,11 @@ def _irregular_weights(
     local = torch.where(
         (k == 0)[:, None],
         torch.stack([2 * s - 1, 2 * t], 1),
-        torch.where((k == 2)[:, None], torch.stack([2 * s, 2 * t - 1], 1),
-                    torch.stack([1 - 2 * s, 1 - 2 * t], 1)),
+        torch.where(
+            (k == 2)[:, None],
+            torch.stack([2 * s, 2 * t - 1], 1),
+            torch.stack([1 - 2 * s, 1 - 2 * t], 1),
+        ),
     )
     local = torch.where(at_ev[:, None], torch.full_like(local, 1.0 / 3.0), local)
     k = torch.where(at_ev, 1, k)
@@ -258,7 +264,11 @@ def _inverse_permutation(perm: torch.Tensor) -> torch.Tensor:
 
 
 def _deep_weights(
-    tab: GroupTables, mono: torch.Tensor, k: torch.Tensor, n: torch.Tensor, at_ev: torch.Tensor,
+    tab: GroupTables,
+    mono: torch.Tensor,
+    k: torch.Tensor,
+    n: torch.Tensor,
+    at_ev: torch.Tensor,
     rows: list[int],
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-point eigen formula for tiles beyond the tables and at the vertex itself."""
@@ -304,7 +314,10 @@ def _deep_weights(
 
 
 def _eigen_combine(
-    tab: GroupTables, phi: torch.Tensor, m: torch.Tensor, lam_index: torch.Tensor,
+    tab: GroupTables,
+    phi: torch.Tensor,
+    m: torch.Tensor,
+    lam_index: torch.Tensor,
     delta: torch.Tensor,
 ) -> torch.Tensor:
     """Apply the scaled powers of the block eigenstructure and map back to control vertices.

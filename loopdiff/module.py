@@ -313,8 +313,14 @@ class LoopSurface(nn.Module):
             )
         return self._tables[key]
 
-    def _leaf_weights(self, tables: _Tables, face: torch.Tensor, uv: torch.Tensor,
-                      rows: list[int], scaled: bool = False) -> Iterator[_Chunk]:
+    def _leaf_weights(
+        self,
+        tables: _Tables,
+        face: torch.Tensor,
+        uv: torch.Tensor,
+        rows: list[int],
+        scaled: bool = False,
+    ) -> Iterator[_Chunk]:
         """Weights in local patch coordinates, per patch group, in chunks of points."""
         leaf = tables.face_leaf[face]
         if bool(self.layout.face_isolated.any()):
@@ -330,15 +336,19 @@ class LoopSurface(nn.Module):
                 aff = tables.leaf_affine[lf]  # (P, 2, 3)
                 identity = bool(tables.leaf_identity[lf].all())
                 uv_sel = uv[sel]
-                st = uv_sel if identity else (
-                    torch.einsum("pij,pj->pi", aff[:, :, :2], uv_sel) + aff[:, :, 2])
+                st = (
+                    uv_sel
+                    if identity
+                    else (torch.einsum("pij,pj->pi", aff[:, :, :2], uv_sel) + aff[:, :, 2])
+                )
                 st = torch.clamp(st, min=0.0)
                 w, s = leaf_weights(tables.groups[g], st, rows, scaled)
                 ctrl = tables.controls[g][tables.leaf_row[lf]]
                 yield _Chunk(sel, ctrl, w, s, None if identity else aff[:, :, :2])
 
-    def _evaluate(self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor,
-                  rows: list[int], normal: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    def _evaluate(
+        self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor, rows: list[int], normal: bool
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(B, P, D, 3)`` values and ``(B, P, 2, 3)`` scaled first derivatives (for normals)."""
         tables = self._tables_for(x.dtype, x.device)
         b, nv, _ = x.shape

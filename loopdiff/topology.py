@@ -28,8 +28,8 @@ def _first_bad_face(faces: object) -> tuple[int, object] | None:
         for f, face in enumerate(faces):  # type: ignore[attr-defined]
             items = list(face)
             if len(items) != 3 or not all(
-                isinstance(i, (int, np.integer)) and not isinstance(i, bool)
-                or isinstance(i, (float, np.floating)) and float(i).is_integer()
+                (isinstance(i, (int, np.integer)) and not isinstance(i, bool))
+                or (isinstance(i, (float, np.floating)) and float(i).is_integer())
                 for i in items
             ):
                 return f, face
