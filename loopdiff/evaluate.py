@@ -31,7 +31,7 @@ import torch
 from . import boxspline
 from .eigen import eigenstructure, patch_tables
 
-__all__ = ["GroupTables", "combine", "group_tables", "leaf_weights", "monomials"]
+__all__ = ["GroupTables", "group_tables", "leaf_weights", "monomials"]
 
 #: Exponent standing in for m = ∞ at the extraordinary vertex itself.
 _M_INFINITY = 1.0e6
@@ -155,12 +155,9 @@ def monomials(st: torch.Tensor) -> torch.Tensor:
     The grid includes a few monomials of degree > 4 whose coefficients are zero: one broadcast
     product is much cheaper in torch than picking the 15 quartic ones.
     """
-    s, t = st[:, 0:1], st[:, 1:2]
-    s2, t2 = s * s, t * t
-    one = torch.ones_like(s)
-    sp_ = torch.cat([one, s, s2, s2 * s, s2 * s2], dim=1)
-    tp = torch.cat([one, t, t2, t2 * t, t2 * t2], dim=1)
-    return (sp_[:, :, None] * tp[:, None, :]).reshape(-1, 25)
+    powers = torch.cumprod(st[:, :, None].expand(-1, 2, 4), dim=2)  # (P, 2, 4): x, x², x³, x⁴
+    powers = torch.cat([torch.ones_like(powers[:, :, :1]), powers], dim=2)
+    return (powers[:, 0, :, None] * powers[:, 1, None, :]).reshape(-1, 25)
 
 
 def _grid(coeff: np.ndarray) -> np.ndarray:
@@ -355,19 +352,3 @@ def _eigen_combine(
     c_rest = phi_r[..., 1:] * pow_d + cross
     c_ring = torch.cat([c0[..., None], c_rest], dim=-1)
     return torch.cat([c_ring @ tab.ring_inverse, (phi_o * pow_e) @ tab.outer_inverse], dim=-1)
-
-
-def combine(x: torch.Tensor, controls: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """``out[p, d, :] = Σ_k weights[p, d, k] x[controls[p, k], :]``.
-
-    Args:
-        x: ``(V, C)`` control points (a batch folded into ``C``).
-        controls: ``(P, K)`` int64 indices into ``x``.
-        weights: ``(P, D, K)``.
-
-    Returns:
-        ``(P, D, C)``.
-    """
-    p_count, k = controls.shape
-    xg = x.index_select(0, controls.reshape(-1)).view(p_count, k, x.shape[1])
-    return torch.bmm(weights, xg)

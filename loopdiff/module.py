@@ -19,7 +19,7 @@ from torch import nn
 
 from . import rules
 from .errors import ParameterError
-from .evaluate import GroupTables, combine, group_tables, leaf_weights
+from .evaluate import GroupTables, group_tables, leaf_weights
 from .patches import PatchLayout
 from .sparse import SparseMatrix, apply_sparse
 from .tessellate import TessellationGrid, tessellation_grid
@@ -229,8 +229,9 @@ class LoopSurface(nn.Module):
         idx_rows, idx_cols, vals = [], [], []
         for c in self._leaf_weights(tables, face_t, uv_t, rows):
             w = c.weights if c.jacobian is None else _chain_rule(c.weights, c.jacobian, rows)
-            idx_rows.append(c.points[:, None].expand_as(c.controls).reshape(-1))
-            idx_cols.append(c.controls.reshape(-1))
+            controls = tables.controls[c.group].index_select(0, c.leaf_rows)
+            idx_rows.append(c.points[:, None].expand_as(controls).reshape(-1))
+            idx_cols.append(controls.reshape(-1))
             vals.append(w[:, rows.index(row)].reshape(-1))
         total = self.num_vertices + self.layout.num_virtual
         w_aug = torch.sparse_coo_tensor(
@@ -343,8 +344,7 @@ class LoopSurface(nn.Module):
                 )
                 st = torch.clamp(st, min=0.0)
                 w, s = leaf_weights(tables.groups[g], st, rows, scaled)
-                ctrl = tables.controls[g][tables.leaf_row[lf]]
-                yield _Chunk(sel, ctrl, w, s, None if identity else aff[:, :, :2])
+                yield _Chunk(g, sel, tables.leaf_row[lf], w, s, None if identity else aff[:, :, :2])
 
     def _evaluate(
         self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor, rows: list[int], normal: bool
@@ -356,8 +356,22 @@ class LoopSurface(nn.Module):
         if self.layout.num_virtual:
             xf = torch.cat([xf, apply_sparse(self._virtual, xf)], dim=0)
         parts, sparts, sels = [], [], []
+        # Control points per patch, gathered once per call when the query is dense enough:
+        # one contiguous row per point is much cheaper to gather than K scattered vertices.
+        per_patch: dict[int, torch.Tensor] = {}
+        dense = face.shape[0] >= 2 * self.layout.num_leaves
         for c in self._leaf_weights(tables, face, uv, rows, scaled=normal):
-            out = combine(xf, c.controls, c.weights)
+            ctrl_table = tables.controls[c.group]
+            if dense and c.group not in per_patch:
+                per_patch[c.group] = xf.index_select(0, ctrl_table.reshape(-1)).view(
+                    ctrl_table.shape[0], ctrl_table.shape[1], xf.shape[1]
+                )
+            if dense:
+                xg = per_patch[c.group].index_select(0, c.leaf_rows)
+            else:
+                xg = xf.index_select(0, ctrl_table.index_select(0, c.leaf_rows).reshape(-1))
+                xg = xg.view(c.leaf_rows.shape[0], ctrl_table.shape[1], xf.shape[1])
+            out = torch.bmm(c.weights, xg)
             if c.jacobian is not None:
                 out = _chain_rule(out, c.jacobian, rows)
             parts.append(out)
@@ -365,7 +379,7 @@ class LoopSurface(nn.Module):
                 if c.scaled is None:
                     sparts.append(out[:, 1:3])
                 else:
-                    sout = combine(xf, c.controls, c.scaled)
+                    sout = torch.bmm(c.scaled, xg)
                     if c.jacobian is not None:
                         sout = _chain_rule(sout, c.jacobian, [1, 2])
                     sparts.append(sout)
@@ -460,8 +474,9 @@ _CHUNK = 1 << 16  # points per chunk: keeps temporaries in cache
 
 @dataclass
 class _Chunk:
+    group: int  # patch group (index into the layout's valences)
     points: torch.Tensor  # (n,) indices of the points in the query
-    controls: torch.Tensor  # (n, K)
+    leaf_rows: torch.Tensor  # (n,) row of each point's patch in the group's control table
     weights: torch.Tensor  # (n, D, K), local coordinates
     scaled: torch.Tensor | None  # (n, 2, K) scaled first derivatives, if they differ
     jacobian: torch.Tensor | None  # (n, 2, 2) ∂st/∂uv, None where it is the identity
