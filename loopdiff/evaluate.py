@@ -80,11 +80,11 @@ def group_tables(valence: int, dtype: torch.dtype, device: torch.device) -> Grou
 
 
 def _cast(tab: GroupTables, dtype: torch.dtype, device: torch.device) -> GroupTables:
-    kw = {}
+    kw: dict[str, object] = {}
     for f in fields(tab):
         val = getattr(tab, f.name)
         kw[f.name] = val.to(dtype=dtype, device=device) if isinstance(val, torch.Tensor) else val
-    return GroupTables(**kw)
+    return GroupTables(**kw)  # type: ignore[arg-type]
 
 
 def _build_tables(valence: int) -> GroupTables:

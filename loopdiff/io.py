@@ -25,7 +25,7 @@ def to_trimesh(
     """A ``trimesh.Trimesh`` with the given vertex normals (not recomputed, not merged)."""
     mesh = trimesh.Trimesh(_np(points), _np(triangles), process=False)
     if normals is not None:
-        mesh.vertex_normals = _np(normals)
+        mesh.vertex_normals = _np(normals)  # type: ignore[method-assign]
     return mesh
 
 
@@ -39,6 +39,9 @@ def save_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> Path:
     os.close(fd)
     try:
         mesh.export(tmp, file_type=suffix)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -522,7 +522,9 @@ def _limit_matrix(topo: MeshTopology) -> sp.csr_matrix:
     for n in np.unique(topo.valence):
         vs = np.flatnonzero(topo.valence == n)
         if n == 0:
-            rows.append(vs), cols.append(vs), vals.append(np.ones(vs.size))
+            rows.append(vs)
+            cols.append(vs)
+            vals.append(np.ones(vs.size))
             continue
         centre, chi = rules.limit_weights(int(n))
         ring = topo.ring[topo.ring_offsets[vs][:, None] + np.arange(n)[None, :]]

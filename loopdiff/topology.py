@@ -25,7 +25,7 @@ __all__ = ["MeshTopology", "as_faces"]
 def _first_bad_face(faces: object) -> tuple[int, object] | None:
     """First face of a nested sequence that is not three integers (for error messages)."""
     try:
-        for f, face in enumerate(faces):  # type: ignore[attr-defined]
+        for f, face in enumerate(faces):  # type: ignore[arg-type,var-annotated]
             items = list(face)
             if len(items) != 3 or not all(
                 (isinstance(i, (int, np.integer)) and not isinstance(i, bool))
