@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import oracle  # noqa: E402
+import oracle
 
 
 def torus(m, n, flip_fraction=0.0, seed=0, R=2.0, r=0.7):
@@ -24,8 +24,9 @@ def torus(m, n, flip_fraction=0.0, seed=0, R=2.0, r=0.7):
     rng = np.random.default_rng(seed)
     i, j = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
     a, b = 2 * np.pi * i / m, 2 * np.pi * j / n
-    V = np.stack([(R + r * np.cos(b)) * np.cos(a), (R + r * np.cos(b)) * np.sin(a),
-                  r * np.sin(b)], -1).reshape(-1, 3)
+    V = np.stack(
+        [(R + r * np.cos(b)) * np.cos(a), (R + r * np.cos(b)) * np.sin(a), r * np.sin(b)], -1
+    ).reshape(-1, 3)
 
     def idx(i, j):
         return (i % m) * n + (j % n)
@@ -67,17 +68,23 @@ def main():
     for name, (V, F) in meshes.items():
         fid, uv = random_points(len(F), args.points)
         t0 = time.perf_counter()
-        t = oracle.time_evaluation(V, F, fid, uv, repeats=args.repeats,
-                                   isolation=args.isolation)
+        t = oracle.time_evaluation(V, F, fid, uv, repeats=args.repeats, isolation=args.isolation)
         wall = time.perf_counter() - t0
-        ex = oracle.evaluate(V, F, fid[:100000], uv[:100000], derivatives=0,
-                             isolation=args.isolation)["exact"].mean()
+        ex = oracle.evaluate(
+            V, F, fid[:100000], uv[:100000], derivatives=0, isolation=args.isolation
+        )["exact"].mean()
         print(f"{name}: F={len(F)}, P={t['points']}, isolation={args.isolation}")
-        print(f"  setup (refine + patch table + points + patch map): {t['setup_seconds']:.3f} s; "
-              f"patch arrays {t['info']['patch_arrays']}, local points {t['info']['num_local_points']}")
-        print(f"  eval pos+du+dv, 1 thread: median {t['seconds_per_call']:.4f} s/call "
-              f"(min {t['min_seconds_per_call']:.4f}) -> {t['points_per_second'] / 1e6:.2f} M points/s; "
-              f"exact fraction {ex:.4f}; python wall incl. I/O {wall:.2f} s")
+        print(
+            f"  setup (refine + patch table + points + patch map): {t['setup_seconds']:.3f} s; "
+            f"patch arrays {t['info']['patch_arrays']}, "
+            f"local points {t['info']['num_local_points']}"
+        )
+        print(
+            f"  eval pos+du+dv, 1 thread: median {t['seconds_per_call']:.4f} s/call "
+            f"(min {t['min_seconds_per_call']:.4f}) -> "
+            f"{t['points_per_second'] / 1e6:.2f} M points/s; "
+            f"exact fraction {ex:.4f}; python wall incl. I/O {wall:.2f} s"
+        )
     return 0
 
 

@@ -46,12 +46,12 @@ import tempfile
 import numpy as np
 
 __all__ = [
+    "PATCH_TYPE_NAMES",
     "available",
+    "binary_path",
     "evaluate",
     "time_evaluation",
     "uniform_limit_points",
-    "PATCH_TYPE_NAMES",
-    "binary_path",
 ]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
@@ -101,9 +101,7 @@ def available() -> bool:
         return False
     _build_attempted = True
     try:
-        r = subprocess.run(
-            ["bash", _BUILD_SCRIPT], capture_output=True, text=True, timeout=300
-        )
+        r = subprocess.run(["bash", _BUILD_SCRIPT], capture_output=True, text=True, timeout=300)
         _build_log = r.stdout + r.stderr
     except (OSError, subprocess.SubprocessError) as e:  # pragma: no cover
         _build_log = str(e)
@@ -113,9 +111,7 @@ def available() -> bool:
 
 def _require_binary():
     if not available():
-        raise RuntimeError(
-            "OpenSubdiv oracle binary not available; build log:\n" + _build_log
-        )
+        raise RuntimeError("OpenSubdiv oracle binary not available; build log:\n" + _build_log)
 
 
 # ---------------------------------------------------------------------------
@@ -149,9 +145,22 @@ def _prepare_mesh(vertices, faces, creases, corners):
     return V, Fc, ce, cs, ke, ks
 
 
-def _write_input(path, mode, mesh, face_ids, uv, *, boundary, isolation,
-                 derivatives, repeats=1, endcap="gregory", inf_sharp=True,
-                 legacy_sharp_corners=False, uniform_level=0):
+def _write_input(
+    path,
+    mode,
+    mesh,
+    face_ids,
+    uv,
+    *,
+    boundary,
+    isolation,
+    derivatives,
+    repeats=1,
+    endcap="gregory",
+    inf_sharp=True,
+    legacy_sharp_corners=False,
+    uniform_level=0,
+):
     V, Fc, ce, cs, ke, ks = mesh
     fid = np.ascontiguousarray(face_ids, dtype="<i4").reshape(-1)
     uvc = np.ascontiguousarray(uv, dtype="<f8").reshape(-1, 2)
@@ -169,9 +178,20 @@ def _write_input(path, mode, mesh, face_ids, uv, *, boundary, isolation,
         raise ValueError(f"endcap must be one of {sorted(_ENDCAP)}")
     hdr = np.zeros(16, "<i4")
     hdr[:15] = [
-        1, mode, len(V), len(Fc), len(fid), len(ce), len(ke),
-        _BOUNDARY[boundary], int(isolation), int(derivatives), int(repeats),
-        _ENDCAP[endcap], int(bool(inf_sharp)), int(bool(legacy_sharp_corners)),
+        1,
+        mode,
+        len(V),
+        len(Fc),
+        len(fid),
+        len(ce),
+        len(ke),
+        _BOUNDARY[boundary],
+        int(isolation),
+        int(derivatives),
+        int(repeats),
+        _ENDCAP[endcap],
+        int(bool(inf_sharp)),
+        int(bool(legacy_sharp_corners)),
         int(uniform_level),
     ]
     with open(path, "wb") as f:
@@ -223,9 +243,21 @@ def _run(mode, mesh, face_ids, uv, **kw):
 # ---------------------------------------------------------------------------
 
 
-def evaluate(vertices, faces, face_ids, uv, *, boundary="edge_only", creases=None,
-             corners=None, isolation=10, derivatives=2, endcap="gregory",
-             inf_sharp=True, legacy_sharp_corners=False) -> dict:
+def evaluate(
+    vertices,
+    faces,
+    face_ids,
+    uv,
+    *,
+    boundary="edge_only",
+    creases=None,
+    corners=None,
+    isolation=10,
+    derivatives=2,
+    endcap="gregory",
+    inf_sharp=True,
+    legacy_sharp_corners=False,
+) -> dict:
     """Evaluate the Loop limit surface with OpenSubdiv at (face_ids, uv).
 
     Parameters
@@ -259,10 +291,18 @@ def evaluate(vertices, faces, face_ids, uv, *, boundary="edge_only", creases=Non
     """
     mesh = _prepare_mesh(vertices, faces, creases, corners)
     P = len(np.asarray(face_ids).reshape(-1))
-    rd, hdr, stats, timings, info = _run(
-        0, mesh, face_ids, uv, boundary=boundary, isolation=isolation,
-        derivatives=derivatives, endcap=endcap, inf_sharp=inf_sharp,
-        legacy_sharp_corners=legacy_sharp_corners)
+    rd, hdr, stats, _timings, info = _run(
+        0,
+        mesh,
+        face_ids,
+        uv,
+        boundary=boundary,
+        isolation=isolation,
+        derivatives=derivatives,
+        endcap=endcap,
+        inf_sharp=inf_sharp,
+        legacy_sharp_corners=legacy_sharp_corners,
+    )
     nd = int(hdr[3])
     out = {"position": rd.take("<f8", 3 * P).reshape(P, 3)}
     if nd >= 1:
@@ -273,8 +313,9 @@ def evaluate(vertices, faces, face_ids, uv, *, boundary="edge_only", creases=Non
             out[k] = rd.take("<f8", 3 * P).reshape(P, 3)
     ptype = rd.take("<i4", P)
     out["patch_type"] = ptype
-    out["patch_type_name"] = np.array([PATCH_TYPE_NAMES.get(int(t), str(t)) for t in range(11)],
-                                      dtype=object)[np.clip(ptype, 0, 10)]
+    out["patch_type_name"] = np.array(
+        [PATCH_TYPE_NAMES.get(int(t), str(t)) for t in range(11)], dtype=object
+    )[np.clip(ptype, 0, 10)]
     out["depth"] = rd.take("<i4", P)
     out["rotated"] = rd.take("<i4", P).astype(bool)
     out["regular"] = rd.take("<i4", P).astype(bool)
@@ -295,8 +336,19 @@ def evaluate(vertices, faces, face_ids, uv, *, boundary="edge_only", creases=Non
     return out
 
 
-def time_evaluation(vertices, faces, face_ids, uv, *, repeats=5, boundary="edge_only",
-                    creases=None, corners=None, isolation=10, endcap="gregory") -> dict:
+def time_evaluation(
+    vertices,
+    faces,
+    face_ids,
+    uv,
+    *,
+    repeats=5,
+    boundary="edge_only",
+    creases=None,
+    corners=None,
+    isolation=10,
+    endcap="gregory",
+) -> dict:
     """Time OpenSubdiv's evaluation of positions + first derivatives.
 
     The PatchTable / PatchMap / refined and local points are built once
@@ -307,9 +359,17 @@ def time_evaluation(vertices, faces, face_ids, uv, *, repeats=5, boundary="edge_
     """
     mesh = _prepare_mesh(vertices, faces, creases, corners)
     P = len(np.asarray(face_ids).reshape(-1))
-    _, hdr, stats, timings, info = _run(
-        1, mesh, face_ids, uv, boundary=boundary, isolation=isolation,
-        derivatives=1, repeats=repeats, endcap=endcap)
+    _, _hdr, stats, timings, info = _run(
+        1,
+        mesh,
+        face_ids,
+        uv,
+        boundary=boundary,
+        isolation=isolation,
+        derivatives=1,
+        repeats=repeats,
+        endcap=endcap,
+    )
     sec = float(stats[1])
     return {
         "seconds_per_call": sec,
@@ -322,8 +382,9 @@ def time_evaluation(vertices, faces, face_ids, uv, *, repeats=5, boundary="edge_
     }
 
 
-def uniform_limit_points(vertices, faces, level, *, boundary="edge_only", creases=None,
-                         corners=None) -> dict:
+def uniform_limit_points(
+    vertices, faces, level, *, boundary="edge_only", creases=None, corners=None
+) -> dict:
     """Exact limit positions of the level-``level`` uniformly refined vertices.
 
     Independent of patches: uniform Loop subdivision followed by OpenSubdiv's
@@ -333,8 +394,15 @@ def uniform_limit_points(vertices, faces, level, *, boundary="edge_only", crease
     """
     mesh = _prepare_mesh(vertices, faces, creases, corners)
     rd, hdr, _, _, _ = _run(
-        2, mesh, np.zeros(0, int), np.zeros((0, 2)), boundary=boundary, isolation=1,
-        derivatives=0, uniform_level=level)
+        2,
+        mesh,
+        np.zeros(0, int),
+        np.zeros((0, 2)),
+        boundary=boundary,
+        isolation=1,
+        derivatives=0,
+        uniform_level=level,
+    )
     N = int(hdr[10])
     return {
         "face_ids": rd.take("<i4", N),

@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import oracle  # noqa: E402
+import oracle
 
 RNG = np.random.default_rng(12345)
 
@@ -49,8 +49,9 @@ def torus(m=8, n=8, R=2.0, r=0.7):
     """m x n torus grid, each quad split along the same diagonal: valence 6."""
     i, j = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
     a, b = 2 * np.pi * i / m, 2 * np.pi * j / n
-    V = np.stack([(R + r * np.cos(b)) * np.cos(a), (R + r * np.cos(b)) * np.sin(a),
-                  r * np.sin(b)], -1).reshape(-1, 3)
+    V = np.stack(
+        [(R + r * np.cos(b)) * np.cos(a), (R + r * np.cos(b)) * np.sin(a), r * np.sin(b)], -1
+    ).reshape(-1, 3)
     # Perturb so that the surface is generic (no accidental symmetries that
     # could hide a wrong orientation/permutation).
     V = V + 0.05 * RNG.standard_normal(V.shape)
@@ -67,14 +68,48 @@ def torus(m=8, n=8, R=2.0, r=0.7):
 
 
 def icosahedron():
-    t = (1 + 5 ** 0.5) / 2
-    V = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
-                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
-                 float)
-    F = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
-                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
-                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
-                  [8, 6, 7], [9, 8, 1]])
+    t = (1 + 5**0.5) / 2
+    V = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        float,
+    )
+    F = np.array(
+        [
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ]
+    )
     return V + 0.02 * RNG.standard_normal(V.shape), F
 
 
@@ -198,8 +233,10 @@ def test_torus_vertex_masks():
     # the orientation; derivative values are checked by FD below).
     c0, c1, c2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     du0, dv0 = r["du"][0::3], r["dv"][0::3]
-    check(bool(np.all(np.sum(du0 * (c1 - c0), 1) > 0) and np.all(np.sum(dv0 * (c2 - c0), 1) > 0)),
-          "du at c0 points towards c1, dv towards c2")
+    check(
+        bool(np.all(np.sum(du0 * (c1 - c0), 1) > 0) and np.all(np.sum(dv0 * (c2 - c0), 1) > 0)),
+        "du at c0 points towards c1, dv towards c2",
+    )
     print(f"      patch arrays: {r['info']['patch_arrays']}")
 
 
@@ -207,8 +244,7 @@ def test_uniform_limit(name, V, F, level, isolation=10, **kw):
     """Compare with exact limit points from uniform refinement + limit masks."""
     ukw = {k: v for k, v in kw.items() if k in ("boundary", "creases", "corners")}
     ref = oracle.uniform_limit_points(V, F, level, **ukw)
-    r = oracle.evaluate(V, F, ref["face_ids"], ref["uv"], derivatives=0,
-                        isolation=isolation, **kw)
+    r = oracle.evaluate(V, F, ref["face_ids"], ref["uv"], derivatives=0, isolation=isolation, **kw)
     e = np.linalg.norm(r["position"] - ref["position"], axis=1)
     scale = np.abs(V).max()
     groups = by_type(r)
@@ -232,22 +268,29 @@ def test_uniform_limits():
     ]
     for name, V, F, kw in cases:
         worst, r, e = test_uniform_limit(name, V, F, 3, **kw)
-        check(worst < 1e-13, f"{name}: LOOP patches exact at dyadic points (max rel err {worst:.1e})")
+        check(
+            worst < 1e-13, f"{name}: LOOP patches exact at dyadic points (max rel err {worst:.1e})"
+        )
         # Extraordinary vertices sit at corners of GREGORY_TRIANGLE end caps,
         # whose corner points are the exact limit points.
         ne = ~r["exact"]
         if ne.any():
-            print(f"      {name}: non-LOOP points max rel err {e[ne].max():.1e} "
-                  f"(these are the extraordinary vertices themselves at isolation 10)")
+            print(
+                f"      {name}: non-LOOP points max rel err {e[ne].max():.1e} "
+                f"(these are the extraordinary vertices themselves at isolation 10)"
+            )
     # Low isolation: many dyadic points fall inside end caps -> approximation.
     for name, V, F, kw in [("icosahedron", *icosahedron(), {}), ("disc k=7", *disc(7, 3), {})]:
         for endcap in ("gregory", "bspline", "bilinear"):
-            worst, r, e = test_uniform_limit(name + f" endcap={endcap}", V, F, 4, isolation=2,
-                                             endcap=endcap, **kw)
+            worst, r, e = test_uniform_limit(
+                name + f" endcap={endcap}", V, F, 4, isolation=2, endcap=endcap, **kw
+            )
             ne = ~r["exact"]
-            check(worst < 1e-13 and ne.any(),
-                  f"{name} iso2 endcap={endcap}: exact-flagged points exact ({worst:.1e}); "
-                  f"end-cap points max err {e[ne].max() if ne.any() else 0:.1e}")
+            check(
+                worst < 1e-13 and ne.any(),
+                f"{name} iso2 endcap={endcap}: exact-flagged points exact ({worst:.1e}); "
+                f"end-cap points max err {e[ne].max() if ne.any() else 0:.1e}",
+            )
 
 
 def test_translation(name, V, F):
@@ -258,7 +301,9 @@ def test_translation(name, V, F):
     b = oracle.evaluate(V + t, F, fid, uv)
     ep = np.abs(b["position"] - a["position"] - t).max()
     ed = max(np.abs(b[k] - a[k]).max() for k in ("du", "dv", "duu", "duv", "dvv"))
-    check(ep < 1e-12 and ed < 1e-9, f"{name}: translation -> pos err {ep:.1e}, deriv change {ed:.1e}")
+    check(
+        ep < 1e-12 and ed < 1e-9, f"{name}: translation -> pos err {ep:.1e}, deriv change {ed:.1e}"
+    )
 
 
 def fd_first(name, V, F, n=400, h=1e-6, **kw):
@@ -277,14 +322,20 @@ def fd_first(name, V, F, n=400, h=1e-6, **kw):
     # patch for the hard check.
     same = np.ones(n, bool)
     for off in (eu, -eu, ev, -ev):
-        same &= oracle.evaluate(V, F, fid, uv + off, derivatives=0, **kw)["patch_index"] == r["patch_index"]
+        pidx = oracle.evaluate(V, F, fid, uv + off, derivatives=0, **kw)["patch_index"]
+        same &= pidx == r["patch_index"]
     parts = []
     for (t, rot), i in by_type(r, same).items():
-        parts.append(f"{t}{'(rot)' if rot else ''}: n={len(i)} median={np.median(e[i]):.1e} "
-                     f"max={e[i].max():.1e}")
+        parts.append(
+            f"{t}{'(rot)' if rot else ''}: n={len(i)} median={np.median(e[i]):.1e} "
+            f"max={e[i].max():.1e}"
+        )
     ex = same & r["exact"]
-    check(e[ex].max() < 1e-6, f"{name}: du,dv vs central FD on exact patches, max rel err "
-          f"{e[ex].max():.1e}\n         [{'; '.join(parts)}]")
+    check(
+        e[ex].max() < 1e-6,
+        f"{name}: du,dv vs central FD on exact patches, max rel err "
+        f"{e[ex].max():.1e}\n         [{'; '.join(parts)}]",
+    )
 
 
 def fd_second(name, V, F, n=600, h=1e-5, **kw):
@@ -295,25 +346,30 @@ def fd_second(name, V, F, n=600, h=1e-5, **kw):
     A = {s: oracle.evaluate(V, F, fid, uv + s * eu, derivatives=1, **kw) for s in (1, -1)}
     B = {s: oracle.evaluate(V, F, fid, uv + s * ev, derivatives=1, **kw) for s in (1, -1)}
     fuu = (A[1]["du"] - A[-1]["du"]) / (2 * h)
-    fuv1 = (A[1]["dv"] - A[-1]["dv"]) / (2 * h)      # d/du of dv
-    fuv2 = (B[1]["du"] - B[-1]["du"]) / (2 * h)      # d/dv of du
+    fuv1 = (A[1]["dv"] - A[-1]["dv"]) / (2 * h)  # d/du of dv
+    fuv2 = (B[1]["du"] - B[-1]["du"]) / (2 * h)  # d/dv of du
     fvv = (B[1]["dv"] - B[-1]["dv"]) / (2 * h)
     same = np.ones(n, bool)
     for d in (A[1], A[-1], B[1], B[-1]):
         same &= d["patch_index"] == r["patch_index"]
     out = {}
-    print(f"      {name}: rel err of OSD duu / duv / dvv vs FD of OSD du,dv "
-          f"(only FD stencils inside one patch; 'flip' = rel err of the negated value)")
+    print(
+        f"      {name}: rel err of OSD duu / duv / dvv vs FD of OSD du,dv "
+        f"(only FD stencils inside one patch; 'flip' = rel err of the negated value)"
+    )
     for (t, rot), i in by_type(r, same).items():
         euu, evv = rel(r["duu"][i], fuu[i]), rel(r["dvv"][i], fvv[i])
         euv = np.maximum(rel(r["duv"][i], fuv1[i]), rel(r["duv"][i], fuv2[i]))
-        flip = np.maximum.reduce([rel(-r["duu"][i], fuu[i]), rel(-r["duv"][i], fuv1[i]),
-                                  rel(-r["dvv"][i], fvv[i])])
+        flip = np.maximum.reduce(
+            [rel(-r["duu"][i], fuu[i]), rel(-r["duv"][i], fuv1[i]), rel(-r["dvv"][i], fvv[i])]
+        )
         sym = rel(fuv1[i], fuv2[i]).max()
         key = f"{t}{'(rot)' if rot else ''}"
         out[key] = (euu.max(), euv.max(), evv.max(), flip.max())
-        print(f"        {key:24s} n={len(i):4d}  duu {euu.max():.1e}  duv {euv.max():.1e}  "
-              f"dvv {evv.max():.1e}   flip {flip.max():.1e}   (FD duv symmetry {sym:.1e})")
+        print(
+            f"        {key:24s} n={len(i):4d}  duu {euu.max():.1e}  duv {euv.max():.1e}  "
+            f"dvv {evv.max():.1e}   flip {flip.max():.1e}   (FD duv symmetry {sym:.1e})"
+        )
     return out
 
 
@@ -333,14 +389,20 @@ def test_edge_consistency(name, V, F, n_per_edge=5, **kw):
         (f, k), (g, l) = lst
         for t in ts:
             # point (1-t) a + t b in both charts, a = smaller vertex id
-            def chart(face, kk):
+            def chart(face, kk, a=a, b=b, t=t):
                 tri = F[face]
                 ia = list(tri).index(a)
                 ib = list(tri).index(b)
                 return (1 - t) * corner_uv[ia] + t * corner_uv[ib], corner_uv[ib] - corner_uv[ia]
+
             p, dp = chart(f, k)
             q, dq = chart(g, l)
-            fa.append(f); fb.append(g); uva.append(p); uvb.append(q); dua.append(dp); dub.append(dq)
+            fa.append(f)
+            fb.append(g)
+            uva.append(p)
+            uvb.append(q)
+            dua.append(dp)
+            dub.append(dq)
     uva, uvb, dua, dub = map(np.array, (uva, uvb, dua, dub))
     ra = oracle.evaluate(V, F, np.array(fa), uva, derivatives=1, **kw)
     rb = oracle.evaluate(V, F, np.array(fb), uvb, derivatives=1, **kw)
@@ -349,8 +411,10 @@ def test_edge_consistency(name, V, F, n_per_edge=5, **kw):
     tb = rb["du"] * dub[:, :1] + rb["dv"] * dub[:, 1:]
     et = rel(ta, tb)
     ex = ra["exact"] & rb["exact"]
-    msg = f"{name}: shared-edge points ({len(uva)}): pos err {ep:.1e}, tangent rel err " \
-          f"{et[ex].max() if ex.any() else 0:.1e} on LOOP/LOOP"
+    msg = (
+        f"{name}: shared-edge points ({len(uva)}): pos err {ep:.1e}, tangent rel err "
+        f"{et[ex].max() if ex.any() else 0:.1e} on LOOP/LOOP"
+    )
     if (~ex).any():
         msg += f", {et[~ex].max():.1e} where an end cap is involved"
     check(ep < 1e-12 and (not ex.any() or et[ex].max() < 1e-10), msg)
@@ -364,14 +428,25 @@ def test_legacy_corner_option():
     for b in ("edge_only", "edge_and_corner"):
         ref = oracle.uniform_limit_points(V, F, 5, boundary=b)
         for leg in (False, True):
-            r = oracle.evaluate(V, F, ref["face_ids"], ref["uv"], derivatives=0, isolation=3,
-                                boundary=b, legacy_sharp_corners=leg)
+            r = oracle.evaluate(
+                V,
+                F,
+                ref["face_ids"],
+                ref["uv"],
+                derivatives=0,
+                isolation=3,
+                boundary=b,
+                legacy_sharp_corners=leg,
+            )
             e = np.linalg.norm(r["position"] - ref["position"], axis=1)
             wrong_regular = (r["patch_type"] == oracle.LOOP_PATCH) & r["regular"] & (e > 1e-12)
-            check(e[r["exact"]].max() < 1e-13,
-                  f"{b:15s} legacy={leg!s:5s}: exact-flagged max err {e[r['exact']].max():.1e}, "
-                  f"exact fraction {r['exact'].mean():.3f}, regular-LOOP points that are wrong: "
-                  f"{wrong_regular.sum()} (max {e[wrong_regular].max() if wrong_regular.any() else 0:.1e})")
+            check(
+                e[r["exact"]].max() < 1e-13,
+                f"{b:15s} legacy={leg!s:5s}: exact-flagged max err {e[r['exact']].max():.1e}, "
+                f"exact fraction {r['exact'].mean():.3f}, regular-LOOP points that are wrong: "
+                f"{wrong_regular.sum()} "
+                f"(max {e[wrong_regular].max() if wrong_regular.any() else 0:.1e})",
+            )
 
 
 def test_creases():
@@ -383,17 +458,23 @@ def test_creases():
     for s in (1.5, 10.0):
         for inf in (True, False):
             ref = oracle.uniform_limit_points(V, F, 3, creases=(edges, s))
-            r = oracle.evaluate(V, F, ref["face_ids"], ref["uv"], derivatives=0,
-                                creases=(edges, s), inf_sharp=inf)
+            r = oracle.evaluate(
+                V, F, ref["face_ids"], ref["uv"], derivatives=0, creases=(edges, s), inf_sharp=inf
+            )
             e = np.linalg.norm(r["position"] - ref["position"], axis=1)
-            check(e[r["exact"]].max() < 1e-12,
-                  f"crease sharpness {s} inf_sharp={inf}: LOOP exact ({e[r['exact']].max():.1e}), "
-                  f"arrays {r['info']['patch_arrays']}")
+            check(
+                e[r["exact"]].max() < 1e-12,
+                f"crease sharpness {s} inf_sharp={inf}: LOOP exact ({e[r['exact']].max():.1e}), "
+                f"arrays {r['info']['patch_arrays']}",
+            )
     ref = oracle.uniform_limit_points(V, F, 3, corners=([3 * n + 3], 2.0))
     r = oracle.evaluate(V, F, ref["face_ids"], ref["uv"], derivatives=0, corners=([3 * n + 3], 2.0))
     e = np.linalg.norm(r["position"] - ref["position"], axis=1)
-    check(e[r["exact"]].max() < 1e-12, f"sharp interior corner vertex: LOOP exact "
-          f"({e[r['exact']].max():.1e}), arrays {r['info']['patch_arrays']}")
+    check(
+        e[r["exact"]].max() < 1e-12,
+        f"sharp interior corner vertex: LOOP exact "
+        f"({e[r['exact']].max():.1e}), arrays {r['info']['patch_arrays']}",
+    )
 
 
 def main():
@@ -404,8 +485,12 @@ def main():
     test_torus_vertex_masks()
     test_uniform_limits()
     print("[3] translation invariance (partition of unity)")
-    meshes = [("torus", *torus(8, 8)), ("icosahedron", *icosahedron()),
-              ("grid", *grid(6, 6)), ("disc k=7", *disc(7, 3))]
+    meshes = [
+        ("torus", *torus(8, 8)),
+        ("icosahedron", *icosahedron()),
+        ("grid", *grid(6, 6)),
+        ("disc k=7", *disc(7, 3)),
+    ]
     for name, V, F in meshes:
         test_translation(name, V, F)
     print("[4] first derivatives vs central finite differences")
@@ -416,8 +501,9 @@ def main():
     # are not the exact derivatives of its position weights, ~2% off).
     fd_first("icosahedron iso2 (end caps)", *icosahedron(), n=1500, isolation=2)
     fd_first("disc k=7 iso2 (end caps)", *disc(7, 3), n=1500, isolation=2)
-    fd_first("icosahedron iso2 bspline end caps", *icosahedron(), n=1500, isolation=2,
-             endcap="bspline")
+    fd_first(
+        "icosahedron iso2 bspline end caps", *icosahedron(), n=1500, isolation=2, endcap="bspline"
+    )
     print("[5] shared-edge consistency")
     for name, V, F in meshes:
         test_edge_consistency(name, V, F)
