@@ -127,12 +127,12 @@ def case_fixed_map(v, f, points: int) -> dict:
     surf = loopdiff.LoopSurface(f)
     face, uv = _random_params(len(f), points, 0)
     t0 = time.perf_counter()
-    w = surf.basis(torch.from_numpy(face), torch.from_numpy(uv)).to_sparse_csr()
+    w = surf.basis_map(torch.from_numpy(face), torch.from_numpy(uv))
     build = time.perf_counter() - t0
     x = torch.from_numpy(v).requires_grad_()
     g = torch.randn(points, 3, dtype=torch.float64)
     times = []
-    for _ in range(3):
+    for _ in range(4):
         t0 = time.perf_counter()
         y = w @ x
         (y * g).sum().backward()
@@ -141,7 +141,7 @@ def case_fixed_map(v, f, points: int) -> dict:
     return {
         "build_seconds": build,
         "forward_backward_seconds": min(times),
-        "nnz_per_point": w.values().numel() / points,
+        "nnz_per_point": w.matrix.nnz / points,
         "peak_rss_mb": _peak_mb(),
     }
 
@@ -166,16 +166,13 @@ def case_subdivision(v, f, max_level: int) -> list[dict]:
         ref = refine(topo)
         total = (ref.matrix @ total).tocsr()
         topo = MeshTopology.from_faces(ref.faces, ref.num_vertices)
-        s_t = torch.sparse_csr_tensor(
-            torch.from_numpy(total.indptr.astype(np.int64)),
-            torch.from_numpy(total.indices.astype(np.int64)),
-            torch.from_numpy(total.data),
-            size=total.shape,
-        )
+        # The same fast sparse product (W and Wᵀ in CSR) as loopdiff's own fixed map, so the
+        # comparison is of the methods, not of torch's sparse backward.
+        s_t = loopdiff.SparseMatrix(total)
         x = x0.clone().requires_grad_()
         g = torch.randn(total.shape[0], 3, dtype=torch.float64)
         times = []
-        for _ in range(3):
+        for _ in range(4):
             t0 = time.perf_counter()
             y = s_t @ x
             (y * g).sum().backward()

@@ -253,6 +253,18 @@ class LoopSurface(nn.Module):
         )
         return torch.sparse.mm(w_aug, fold_t).coalesce()
 
+    def basis_map(self, face: torch.Tensor, uv: torch.Tensor, derivative: str = "position"
+                  ) -> SparseMatrix:
+        """:meth:`basis` as a reusable linear map: ``M @ vertices`` (or ``M(vertices)``) for
+        ``(V, 3)`` or ``(B, V, 3)``, any float dtype and device, differentiable to any order.
+
+        Build it once when the parameters are fixed (e.g. foot points inside a fit); it keeps
+        ``W`` and ``Wᵀ`` in CSR form, so forward and backward are each one sparse product.
+        """
+        w = self.basis(face, uv, derivative=derivative).cpu()
+        idx = w.indices().numpy()
+        return SparseMatrix(sp.csr_matrix((w.values().numpy(), (idx[0], idx[1])), shape=w.shape))
+
     def limit_points(self, vertices: torch.Tensor) -> torch.Tensor:
         """Exact limit position of every control vertex, ``(V, 3)`` or ``(B, V, 3)``.
 

@@ -29,6 +29,12 @@ class SparseMatrix:
     def shape(self) -> tuple[int, int]:
         return self.matrix.shape  # type: ignore[return-value]
 
+    def __matmul__(self, x: torch.Tensor) -> torch.Tensor:
+        """``M @ x`` for ``x`` of shape ``(V, C)`` or ``(B, V, C)``, differentiable in ``x``."""
+        return apply_sparse(self, x)
+
+    __call__ = __matmul__
+
     def torch(self, dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
         """``(M, Mᵀ)`` as torch sparse CSR tensors of ``dtype`` on ``device``."""
         key = (dtype, device)

@@ -555,3 +555,18 @@ def test_curvature_formulas_on_an_analytic_sphere():
     assert torch.allclose(res.mean_curvature, torch.full((2,), -1 / r, dtype=F64))
     k1, k2 = res.principal_curvatures
     assert torch.allclose(k1, k2)
+
+
+def test_basis_map_is_differentiable_and_matches_evaluation():
+    v, f = flipped_icosphere()
+    surf = loopdiff.LoopSurface(f)
+    rng = np.random.default_rng(14)
+    face = torch.from_numpy(rng.integers(len(f), size=80))
+    uv = torch.from_numpy(rng.dirichlet([1, 1, 1], 80)[:, 1:])
+    m = surf.basis_map(face, uv)
+    x = torch.from_numpy(v).requires_grad_()
+    assert torch.allclose(m @ x, surf(x, face, uv), atol=1e-13)
+    xb = torch.stack([x, 2 * x])
+    assert (m @ xb).shape == (2, 80, 3)
+    assert torch.autograd.gradcheck(lambda y: m @ y, (x,))
+    assert torch.autograd.gradgradcheck(lambda y: (m @ y) ** 2, (x,))
