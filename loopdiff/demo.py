@@ -110,17 +110,25 @@ def blob_mesh(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """
     import trimesh
 
-    rng = np.random.default_rng(seed)
     ico = trimesh.creation.icosphere(subdivisions=1)
-    faces = np.asarray(ico.faces, dtype=np.int64).copy()
     unit = np.asarray(ico.vertices, dtype=np.float64).copy()
-    val = np.bincount(faces.reshape(-1))
-    fives = rng.permutation(np.flatnonzero(val == 5))
-    sixes = rng.permutation(np.flatnonzero(val == 6))
-    fixed: set[int] = set()
-    for v, target in ((fives[0], 3), (sixes[0], 8), (fives[1], 4), (sixes[1], 7), (sixes[2], 8)):
-        faces = _retarget(faces, int(v), target, rng, fixed)
-        fixed.add(int(v))
+    for attempt in range(100):  # a random choice of vertices can get stuck: try another one
+        rng = np.random.default_rng(seed if attempt == 0 else [seed, attempt])
+        faces = np.asarray(ico.faces, dtype=np.int64).copy()
+        val = np.bincount(faces.reshape(-1))
+        fives = rng.permutation(np.flatnonzero(val == 5))
+        sixes = rng.permutation(np.flatnonzero(val == 6))
+        fixed: set[int] = set()
+        plan = ((fives[0], 3), (sixes[0], 8), (fives[1], 4), (sixes[1], 7), (sixes[2], 8))
+        try:
+            for v, target in plan:
+                faces = _retarget(faces, int(v), target, rng, fixed)
+                fixed.add(int(v))
+        except RuntimeError:
+            continue
+        break
+    else:  # pragma: no cover - never seen
+        raise RuntimeError(f"no valid control mesh for seed {seed}")
     # Relax on the unit sphere so that the flipped triangles are well shaped again.
     nbr = [np.unique(faces[(faces == i).any(1)]) for i in range(len(unit))]
     for _ in range(60):
@@ -145,7 +153,7 @@ def face_grid(level: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     in ``(u, v)``."""
     den = 1 << level
     index = -np.ones((den + 1, den + 1), dtype=np.int64)
-    uv = []
+    uv: list[tuple[float, float]] = []
     for i in range(den + 1):
         for j in range(den + 1 - i):
             index[i, j] = len(uv)
@@ -196,7 +204,7 @@ def _isolines(
 def _evaluate_lines(
     surf: LoopSurface, x: torch.Tensor, face: np.ndarray, uv: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Positions and normals ``(L, S, 3)`` along polylines given by ``face (L,)``, ``uv (L, S, 2)``."""
+    """Positions and normals ``(L, S, 3)`` along the polylines ``face (L,)``, ``uv (L, S, 2)``."""
     n, s = uv.shape[:2]
     res = surf.evaluate(
         x,
@@ -230,7 +238,8 @@ def valence_fan(n: int, rings: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndar
             j, p = (j + 1) % n, 0
         return 1 + n * k * (k - 1) // 2 + (j % n) * k + p
 
-    faces, fan = [], []
+    faces: list[tuple[int, int, int]] = []
+    fan: list[int] = []
     for j in range(n):
         for a in range(rings):
             for b in range(rings - a):
@@ -297,9 +306,11 @@ def eigenbasis_functions(
     Returns:
         dict with ``eigenvalues (count,)``, ``points (count, P, 3)``, ``normals (count, P, 3)``,
         ``triangles (T, 3)``, ``outline (count, M, S, 3)`` (the face boundaries) with
-        ``outline_normals``, ``radius`` (of the fan's ``xy`` extent),
-        the ``matrix`` ``(3n+1, 3n+1)``, ``all_eigenvalues`` and ``ring_match`` — the largest distance between the
-        matrix's eigenvalues and :func:`loopdiff.eigenstructure`'s ring eigenvalues.
+        ``outline_normals``, ``radius`` (of the fan's ``xy`` extent), ``outer_only``
+        ``(count,)`` (eigenvectors that vanish on the centre and its 1-ring),
+        the ``matrix`` ``(3n+1, 3n+1)``, ``all_eigenvalues`` and ``ring_match`` — the largest
+        distance between the matrix's eigenvalues and :func:`loopdiff.eigenstructure`'s ring
+        eigenvalues.
     """
     faces, lattice, fan = valence_fan(n)
     a = _two_ring_matrix(n, faces)
@@ -359,6 +370,7 @@ def eigenbasis_functions(
         "outline": np.stack(outl),
         "outline_normals": np.stack(outl_n),
         "radius": radius,
+        "outer_only": np.abs(vecs[: n + 1, :count]).max(axis=0) < 1e-12,
         "matrix": a,
         "all_eigenvalues": w,
         "ring_match": ring_match,
@@ -366,12 +378,20 @@ def eigenbasis_functions(
 
 
 # ----------------------------------------------------------------------------- main
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".json", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as fh:
             json.dump(data, fh, indent=2)
             fh.write("\n")
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -431,6 +451,9 @@ def main(argv: list[str] | None = None) -> int:
     # Limit mesh with exact normals.
     t0 = time.perf_counter()
     pts, tris, nrm = surf.tessellate(x, args.level, return_normals=True)
+    tick(f"tessellate_level{args.level}_with_normals_first_call_s", t0)  # + per-valence tables
+    t0 = time.perf_counter()
+    pts, tris, nrm = surf.tessellate(x, args.level, return_normals=True)
     tick(f"tessellate_level{args.level}_with_normals_s", t0)
     save_mesh(to_trimesh(pts, tris, nrm), out / "limit.ply")
     pts_np, tris_np, nrm_np = pts.numpy(), tris.numpy(), nrm.numpy()
@@ -458,9 +481,13 @@ def main(argv: list[str] | None = None) -> int:
             np.linalg.norm(cv - to_own, axis=1).max()
         )
         # Point-to-triangle distance to the limit mesh: includes the tessellation's own chord
-        # error (the mesh is piecewise linear), so it is an upper bound of the true gap.
-        d5 = trimesh.proximity.closest_point(to_trimesh(pts_np, tris_np), cv)[1]
-        checks[f"level{args.check_level}_subdivision_to_limit_mesh_max"] = float(d5.max())
+        # error (the mesh is piecewise linear).  trimesh needs rtree for it (the "fit" extra).
+        key = f"level{args.check_level}_subdivision_to_limit_mesh_max"
+        try:
+            d5 = trimesh.proximity.closest_point(to_trimesh(pts_np, tris_np), cv)[1]
+            checks[key] = float(d5.max())
+        except ImportError:
+            checks[key] = None
     tick("subdivision_checks_s", t0)
 
     # Curvature at the centroids of a per-face grid (avoids the singular corners).
@@ -544,7 +571,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     plot.save_figure(fig, out / "curvature.png")
 
-    plt = plot._pyplot()
     fig, axes = plot.new_figure(ncols=4, nrows=2, size=(13.0, 7.4), dpi=100)
     for i, axi in enumerate(axes):
         plot.plot_height_field(
@@ -555,7 +581,8 @@ def main(argv: list[str] | None = None) -> int:
             normals=eig["normals"][i],
             outline=eig["outline"][i],
             outline_normals=eig["outline_normals"][i],
-            title=f"eigenvector {i}:  λ = {eig['eigenvalues'][i]:.4f}",
+            title=f"eigenvector {i}:  λ = {eig['eigenvalues'][i]:.4f}"
+            + ("\n(heights 0 on centre and 1-ring)" if eig["outer_only"][i] else ""),
         )
     fig.suptitle(
         "Eigenbasis functions of valence N = 5 (cf. Stam 1998, Fig. 6): limit surface over the "
@@ -565,7 +592,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     fig.subplots_adjust(left=0, right=1, bottom=0, top=0.88, wspace=0.0, hspace=0.08)
     plot.save_figure(fig, out / "eigenbasis.png")
-    plt.close("all")
     tick("pictures_s", t0)
     timings["total_s"] = round(time.perf_counter() - t_start, 3)
 
@@ -594,10 +620,11 @@ def main(argv: list[str] | None = None) -> int:
         "curvature": {
             "mean_range": [float(np.nanmin(mean_h)), float(np.nanmax(mean_h))],
             "gaussian_range": [float(np.nanmin(gauss_k)), float(np.nanmax(gauss_k))],
-            "mean_p97_abs": plot.robust_limit(mean_h),
-            "gaussian_p97_abs": plot.robust_limit(gauss_k),
+            "mean_p98_abs": plot.robust_limit(mean_h, 98.0),
+            "gaussian_p98_abs": plot.robust_limit(gauss_k, 98.0),
         },
         "timings": timings,
+        "timings_note": "wall-clock seconds on this machine; they vary with its load",
         "torch_threads": torch.get_num_threads(),
     }
     _write_json(out / "summary.json", summary)
@@ -607,11 +634,23 @@ def main(argv: list[str] | None = None) -> int:
         "control.obj": f"control mesh: {len(verts)} vertices, {nf} faces, valences {hist_txt}",
         "limit.ply": f"limit surface, level {args.level}: {len(pts_np)} points, "
         f"{len(tris_np)} triangles, exact normals",
-        "summary.json": "counts, valence histogram, timings, exactness checks",
-        "limit_over_control.png": "shaded limit surface with the control mesh wireframe",
-        "isolines.png": "u/v isoparameter lines of every face on the limit surface",
-        "curvature.png": "mean and Gaussian curvature from exact second derivatives",
-        "eigenbasis.png": "first 8 eigenbasis functions for valence 5 as height fields",
+        "summary.json": "counts, valence histogram, timings; checks: limit masks = evaluator "
+        f"to {max(checks[k] for k in checks if k.startswith('limit_mask')):.1e}"
+        + (
+            f", level-{args.check_level} subdivision within "
+            f"{checks[f'level{args.check_level}_subdivision_to_own_limit_point_max']:.1e} "
+            "of its limit points"
+            if args.check_level > 0
+            else ""
+        ),
+        "limit_over_control.png": "shaded limit surface under the control mesh wireframe "
+        "(hidden edges faint), control vertices coloured by valence",
+        "isolines.png": f"u = const and v = const lines ({per_face} each per face) evaluated "
+        "on the limit surface, coloured per face, face boundaries in black",
+        "curvature.png": "limit surface coloured by mean (left) and Gaussian (right) curvature "
+        "from exact second derivatives",
+        "eigenbasis.png": "first 8 eigenbasis functions of valence 5 (eigenvectors of the local "
+        "subdivision matrix) as height fields over the 1-ring",
     }
     for name, what in lines.items():
         say(f"  {name:24s} {what}")

@@ -26,8 +26,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from matplotlib.axes import Axes
     from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 __all__ = [
     "DEFAULT_VIEW",
@@ -110,7 +110,7 @@ def shade(
 
 def new_figure(
     ncols: int = 1, nrows: int = 1, size: tuple[float, float] = (8.0, 8.0), dpi: int = 125
-) -> tuple[Figure, list[Axes]]:
+) -> tuple[Figure, list[Axes3D]]:
     """A figure of ``nrows × ncols`` orthographic 3-D axes (``size`` in inches at ``dpi``)."""
     plt = _pyplot()
     fig = plt.figure(figsize=size, dpi=dpi)
@@ -122,7 +122,7 @@ def new_figure(
 
 
 def _setup_axes(
-    ax: Axes, points: np.ndarray, view: tuple[float, float], zoom: float = 1.25
+    ax: Axes3D, points: np.ndarray, view: tuple[float, float], zoom: float = 1.25
 ) -> None:
     """Orthographic camera, equal aspect, tight limits around ``points``, no axes."""
     lo, hi = points.min(axis=0), points.max(axis=0)
@@ -236,7 +236,7 @@ def _segment_visibility(
 def plot_limit_surface(
     points: Any,
     triangles: Any,
-    ax: Axes | None = None,
+    ax: Axes3D | None = None,
     color_by: Any | None = None,
     cmap: str = "RdBu_r",
     vmin: float | None = None,
@@ -250,7 +250,7 @@ def plot_limit_surface(
     cull: bool = True,
     zoom: float = 1.25,
     valence_legend: bool = True,
-) -> Axes:
+) -> Axes3D:
     """Draw a shaded triangle mesh (a limit tessellation), optionally coloured and with the
     control net on top.
 
@@ -333,7 +333,9 @@ def plot_limit_surface(
         for k in vals:
             sel = vis_v & (valence == k)
             ax.scatter(
-                *cv[sel].T,
+                cv[sel, 0],
+                cv[sel, 1],
+                cv[sel, 2],
                 s=46 if k != 6 else 14,
                 color=palette.get(k, (0.3, 0.3, 0.3)),
                 edgecolors="black",
@@ -381,7 +383,7 @@ def plot_isolines(
     triangles: Any,
     lines: Any,
     line_class: Any,
-    ax: Axes | None = None,
+    ax: Axes3D | None = None,
     line_normals: Any | None = None,
     boundaries: Any | None = None,
     boundary_normals: Any | None = None,
@@ -390,7 +392,7 @@ def plot_isolines(
     title: str | None = None,
     palette: str = "tab10",
     zoom: float = 1.25,
-) -> Axes:
+) -> Axes3D:
     """Isoparameter lines drawn on a shaded limit surface, hidden parts removed.
 
     Args:
@@ -457,7 +459,7 @@ def symmetric_norm(limit: float, gamma: float = 1.0) -> Any:
     return colors.FuncNorm((forward, inverse), vmin=-limit, vmax=limit)
 
 
-def robust_limit(values: Any, percentile: float = 97.0) -> float:
+def robust_limit(values: Any, percentile: float = 98.0) -> float:
     """Symmetric colour limit: the ``percentile`` of ``|values|`` over the finite ones."""
     v = np.abs(_np(values))
     v = v[np.isfinite(v)]
@@ -490,44 +492,38 @@ def plot_curvature(
     Returns:
         The figure.
     """
-    fig, (ax_h, ax_k) = new_figure(ncols=2, size=(13.0, 6.6), dpi=100)
+    fig, (ax_h, ax_k) = new_figure(ncols=2, size=(13.5, 6.6), dpi=100)
     lim_h, lim_k = robust_limit(mean, percentile), robust_limit(gaussian, percentile)
-    plot_limit_surface(
-        points,
-        triangles,
-        ax=ax_h,
-        color_by=mean,
-        cmap=cmap,
-        norm=symmetric_norm(lim_h, gamma),
-        normals=normals,
-        view=view,
-        title="mean curvature H",
-        colorbar_label=f"H  (sphere: H = −1/r; clipped at ±{lim_h:.3g})",
-        zoom=1.3,
+    scale = "" if gamma == 1.0 else f", colour ∝ sign·|x|^{gamma:g}"
+    panels = (
+        (ax_h, mean, lim_h, "H", "mean curvature H\n(red: concave, blue: convex; sphere H = −1/r)"),
+        (ax_k, gaussian, lim_k, "K", "Gaussian curvature K\n(red: elliptic, blue: hyperbolic)"),
     )
-    plot_limit_surface(
-        points,
-        triangles,
-        ax=ax_k,
-        color_by=gaussian,
-        cmap=cmap,
-        norm=symmetric_norm(lim_k, gamma),
-        normals=normals,
-        view=view,
-        title="Gaussian curvature K",
-        colorbar_label=f"K  (red: elliptic, blue: hyperbolic; clipped at ±{lim_k:.3g})",
-        zoom=1.3,
-    )
+    for ax, values, lim, name, panel_title in panels:
+        plot_limit_surface(
+            points,
+            triangles,
+            ax=ax,
+            color_by=values,
+            cmap=cmap,
+            norm=symmetric_norm(lim, gamma),
+            normals=normals,
+            view=view,
+            title=panel_title,
+            colorbar_label=f"{name}  (clipped at ±{lim:.3g} = {percentile:g}th pct of |{name}|"
+            f"{scale})",
+            zoom=1.3,
+        )
     if title:
         fig.suptitle(title, fontsize=13)
-    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.02, top=0.9, wspace=0.02)
+    fig.subplots_adjust(left=0.0, right=0.955, bottom=0.02, top=0.88, wspace=0.08)
     return fig
 
 
 def plot_height_field(
     points: Any,
     triangles: Any,
-    ax: Axes,
+    ax: Axes3D,
     scale: float | None = None,
     normals: Any | None = None,
     view: tuple[float, float] = (32.0, -60.0),
@@ -536,7 +532,7 @@ def plot_height_field(
     outline: Any | None = None,
     outline_normals: Any | None = None,
     zoom: float = 1.35,
-) -> Axes:
+) -> Axes3D:
     """A height field ``z(x, y)`` (an open surface), coloured by height, nothing culled.
 
     Args:
@@ -596,6 +592,12 @@ def plot_height_field(
     return ax
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int | None = None) -> Path:
     """Write ``fig`` as PNG atomically (temporary file in the same folder, then ``os.replace``)
     and close it."""
@@ -605,6 +607,7 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int | None = Non
     os.close(fd)
     try:
         fig.savefig(tmp, format="png", dpi=dpi if dpi is not None else fig.dpi)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
