@@ -13,6 +13,7 @@ from .eigen import Eigenstructure, eigenstructure
 from .errors import ParameterError, TopologyError, UnsupportedTopologyError
 from .io import load_mesh, save_mesh, to_trimesh
 from .module import LimitEvaluation, LoopSurface
+from .sparse import SparseMatrix
 from .subdivision import subdivide
 from .topology import MeshTopology
 
@@ -24,6 +25,7 @@ __all__ = [
     "LoopSurface",
     "MeshTopology",
     "ParameterError",
+    "SparseMatrix",
     "TopologyError",
     "UnsupportedTopologyError",
     "__version__",
