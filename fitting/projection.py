@@ -1,0 +1,297 @@
+"""Foot points: the closest point of the exact limit surface to each data point, as (face, u, v).
+
+Seeds come from a dense limit tessellation (a KD-tree over its sample points) and, when given,
+from the previous foot points (a fit moves the surface a little per step, so last step's foot
+point is usually the best seed).  Each seed is refined by damped Gauss–Newton on ``(u, v)`` using
+the exact derivatives of the limit surface::
+
+    minimise ½ |x(f, u, v) − p|²,    step  δ = −(JᵀJ + μ I)⁻¹ Jᵀ r,   J = [x_u  x_v],  r = x − p
+
+A step that leaves the triangle stops on its boundary and continues in the neighbouring face
+across that edge (the edge point has known parameters on both sides), so foot points travel
+freely over the whole surface.  Everything is batched over points, in chunks, without
+autograd.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from loopdiff import LoopSurface
+
+__all__ = ["FootPoints", "foot_points"]
+
+# Parameters of the point at fraction s along edge k of a face (edge k runs c_k -> c_{k+1}).
+_EDGE_START = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+_EDGE_DIR = torch.tensor([[1.0, 0.0], [-1.0, 1.0], [0.0, -1.0]], dtype=torch.float64)
+
+
+@dataclass
+class FootPoints:
+    """Closest points on the limit surface.
+
+    Attributes:
+        face: ``(N,)`` int64 face of each foot point.
+        uv: ``(N, 2)`` its parameters in that face (DESIGN.md §2.5 convention).
+        position: ``(N, 3)`` the foot point ``x(face, uv)``.
+        normal: ``(N, 3)`` unit limit normal there.
+        distance: ``(N,)`` ``|position − point|``.
+        converged: ``(N,)`` bool, the last Gauss–Newton step was below tolerance.
+    """
+
+    face: torch.Tensor
+    uv: torch.Tensor
+    position: torch.Tensor
+    normal: torch.Tensor
+    distance: torch.Tensor
+    converged: torch.Tensor
+
+    def signed_distance(self, points: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` distance signed by the normal (positive outside)."""
+        return ((points - self.position) * self.normal).sum(-1)
+
+
+def foot_points(
+    surf: LoopSurface,
+    vertices: torch.Tensor,
+    points: torch.Tensor,
+    *,
+    previous: FootPoints | None = None,
+    seed_level: int = 3,
+    iterations: int = 16,
+    tolerance: float = 1e-9,
+    chunk: int = 1 << 17,
+) -> FootPoints:
+    """Closest points of the limit surface of ``vertices`` to ``points``.
+
+    Args:
+        surf: the surface topology.
+        vertices: ``(V, 3)`` control points (no gradient is taken).
+        points: ``(N, 3)`` data points, same dtype and device as ``vertices``.
+        previous: foot points of a nearby surface (warm start); the better of it and the
+            tessellation seed is refined.
+        seed_level: tessellation level of the KD-tree seeds (``4**level`` samples per face).
+        iterations: Gauss–Newton iterations at most.
+        tolerance: stop a point when its step is below ``tolerance`` in parameter units.
+        chunk: points per evaluation batch (bounds memory).
+
+    Returns:
+        :class:`FootPoints`.
+    """
+    if points.dim() != 2 or points.shape[1] != 3 or points.shape[0] == 0:
+        raise ValueError(f"points must be a non-empty (N, 3) tensor, got {tuple(points.shape)}")
+    x = vertices.detach()
+    pts = points.detach().to(x.dtype)
+    with torch.no_grad():
+        # Seeds at the centroids of the tessellation's triangles: interior parameters, so the
+        # first steps do not start on an edge or at a vertex (where a step may leave at once).
+        seed_face, seed_uv = _seed_parameters(surf, seed_level)
+        samples = _evaluate_chunked(
+            surf,
+            x,
+            torch.from_numpy(seed_face).to(x.device),
+            torch.from_numpy(seed_uv).to(x.device, x.dtype),
+            chunk,
+            0,
+        )
+        tree = cKDTree(samples.cpu().numpy())
+        dist, idx = tree.query(pts.cpu().numpy(), workers=-1)
+        face = torch.from_numpy(seed_face[idx]).to(x.device)
+        uv = torch.from_numpy(seed_uv[idx]).to(x.device, x.dtype)
+        if previous is not None:
+            prev_pos = _evaluate_chunked(surf, x, previous.face, previous.uv, chunk, order=0)
+            prev_d = (prev_pos - pts).norm(dim=1)
+            better = prev_d < torch.from_numpy(dist).to(x.device, x.dtype)
+            face = torch.where(better, previous.face, face)
+            uv = torch.where(better[:, None], previous.uv.to(x.dtype), uv)
+        state = _State.start(surf, x, pts, face, uv, chunk)
+        for _ in range(iterations):
+            active = torch.nonzero(~state.converged).squeeze(1)
+            if active.numel() == 0:
+                break
+            for start in range(0, active.numel(), chunk):
+                state.step(surf, x, pts, active[start : start + chunk], tolerance)
+        face, uv, converged = state.face, state.uv, state.converged
+        res = _evaluate_chunked(surf, x, face, uv, chunk, order=1, full=True)
+        position, normal = res
+        return FootPoints(
+            face=face,
+            uv=uv,
+            position=position,
+            normal=normal,
+            distance=(position - pts).norm(dim=1),
+            converged=converged,
+        )
+
+
+def _seed_parameters(surf: LoopSurface, level: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(face, uv)`` of the centroid of every triangle of the ``level`` tessellation."""
+    grid = surf.tessellation(level)
+    per_face = 4**level
+    tri_face = np.repeat(np.arange(surf.num_faces), per_face)
+    # Sample points of a triangle may come from another face (shared seams): recompute the
+    # parameters of the three corners in the triangle's own face from the local grid.
+    den = 1 << level
+    ii, jj = np.meshgrid(np.arange(den + 1), np.arange(den + 1), indexing="ij")
+    keep = ii + jj <= den
+    local = np.stack([ii[keep], jj[keep]], 1) / den
+    tris = []
+    index = -np.ones((den + 1, den + 1), dtype=np.int64)
+    index[ii[keep], jj[keep]] = np.arange(int(keep.sum()))
+    for i in range(den):
+        for j in range(den - i):
+            tris.append((index[i, j], index[i + 1, j], index[i, j + 1]))
+            if i + j + 1 < den:
+                tris.append((index[i + 1, j], index[i + 1, j + 1], index[i, j + 1]))
+    centroid = local[np.array(tris)].mean(axis=1)  # (4**level, 2), same order as the grid
+    del grid
+    return tri_face, np.tile(centroid, (surf.num_faces, 1))
+
+
+def _evaluate_chunked(surf, x, face, uv, chunk, order, full=False):
+    pos, nrm = [], []
+    for start in range(0, face.numel(), chunk):
+        r = surf.evaluate(
+            x, face[start : start + chunk], uv[start : start + chunk], order=order, normal=full
+        )
+        pos.append(r.position)
+        if full:
+            nrm.append(r.normal)
+    if full:
+        return torch.cat(pos), torch.cat(nrm)
+    return torch.cat(pos)
+
+
+@dataclass
+class _State:
+    """Per-point Levenberg–Marquardt state: the last accepted parameters and their residual."""
+
+    face: torch.Tensor
+    uv: torch.Tensor
+    residual: torch.Tensor  # x − p at the accepted parameters
+    du: torch.Tensor
+    dv: torch.Tensor
+    damping: torch.Tensor  # relative to the mean diagonal of JᵀJ
+    entered: torch.Tensor  # edge through which the face was entered, or -1
+    converged: torch.Tensor
+
+    @classmethod
+    def start(cls, surf, x, pts, face, uv, chunk):
+        res, du, dv = [], [], []
+        for s in range(0, face.numel(), chunk):
+            r = surf.evaluate(x, face[s : s + chunk], uv[s : s + chunk], order=1, normal=False)
+            res.append(r.position - pts[s : s + chunk])
+            du.append(r.du)
+            dv.append(r.dv)
+        n = face.numel()
+        return cls(
+            face.clone(),
+            uv.clone(),
+            torch.cat(res),
+            torch.cat(du),
+            torch.cat(dv),
+            torch.full((n,), 1e-6, dtype=x.dtype, device=x.device),
+            torch.full((n,), -1, dtype=torch.int64, device=x.device),
+            torch.zeros(n, dtype=torch.bool, device=x.device),
+        )
+
+    def step(self, surf, x, pts, sel, tolerance):
+        """One damped step for points ``sel``; accepted only if the distance decreases."""
+        res, ju, jv = self.residual[sel], self.du[sel], self.dv[sel]
+        a, b, c = (ju * ju).sum(1), (ju * jv).sum(1), (jv * jv).sum(1)
+        gu, gv = (ju * res).sum(1), (jv * res).sum(1)
+        mu = self.damping[sel] * 0.5 * (a + c) + torch.finfo(x.dtype).tiny
+        a, c = a + mu, c + mu
+        det = a * c - b * b
+        step = torch.stack([-(c * gu - b * gv) / det, -(a * gv - b * gu) / det], 1)
+        norm = step.abs().sum(1, keepdim=True)  # trust region: at most half a face per step
+        step = step * torch.clamp(0.5 / torch.clamp(norm, min=1e-300), max=1.0)
+        face, uv, entered, crossed = _move(
+            surf, self.face[sel], self.uv[sel], step, self.entered[sel]
+        )
+        r = surf.evaluate(x, face, uv, order=1, normal=False)
+        new_res = r.position - pts[sel]
+        # A crossing does not move the point (same point, other face): always take it.
+        better = ((new_res * new_res).sum(1) <= (res * res).sum(1)) | crossed
+        tiny = step.abs().max(1).values < tolerance
+        self.face[sel] = torch.where(better, face, self.face[sel])
+        self.uv[sel] = torch.where(better[:, None], uv, self.uv[sel])
+        self.residual[sel] = torch.where(better[:, None], new_res, res)
+        self.du[sel] = torch.where(better[:, None], r.du, ju)
+        self.dv[sel] = torch.where(better[:, None], r.dv, jv)
+        self.entered[sel] = torch.where(better, entered, self.entered[sel])
+        self.damping[sel] = torch.where(
+            better, self.damping[sel] * 0.3, self.damping[sel] * 10.0
+        ).clamp(1e-9, 1e9)
+        old2, new2 = (res * res).sum(1), (new_res * new_res).sum(1)
+        stalled = better & ~crossed & (old2 - new2 <= 1e-14 * old2)
+        self.converged[sel] = (tiny & ~crossed) | stalled | (self.damping[sel] >= 1e9)
+
+
+def _move(surf, face, uv, step, entered):
+    """Apply a parameter step, stopping at an edge or crossing it into the neighbouring face.
+
+    ``entered`` is the edge (0, 1, 2) through which each point entered its face, or -1.  A
+    step that wants to leave at once through that same edge slides along it instead (the two
+    faces' parametrizations disagree about the transverse direction near the foot point).
+
+    Returns ``(face, uv, entered, crossed)``.
+    """
+    device, dtype = uv.device, uv.dtype
+    alpha, edge = _exit(uv, step)
+    on_edge = 1e-12  # parameters this close to an edge are on it
+    slide = (alpha <= on_edge) & (edge == entered)
+    if bool(slide.any()):
+        step = torch.where(slide[:, None], _along_edge(step, edge), step)
+        alpha, edge = _exit(uv, step)
+    leaves = alpha < 1
+    new_uv = uv + torch.clamp(alpha, 0.0, 1.0)[:, None] * step
+    # Points stopped at an edge are put exactly on it.
+    hit = leaves & ~(alpha <= on_edge)
+    zero = torch.zeros_like(new_uv[:, 0])
+    new_uv = torch.where((hit & (edge == 0))[:, None], torch.stack([new_uv[:, 0], zero], 1), new_uv)
+    new_uv = torch.where((hit & (edge == 2))[:, None], torch.stack([zero, new_uv[:, 1]], 1), new_uv)
+    new_uv = torch.where((hit & (edge == 1))[:, None], new_uv / new_uv.sum(1, keepdim=True), new_uv)
+    new_face = face.clone()
+    new_entered = torch.where(hit, entered, torch.full_like(entered, -1))
+    # Cross only from the edge itself: a step that reaches an edge stops there first.
+    cross = leaves & (alpha <= on_edge)
+    if bool(cross.any()):
+        sel = torch.nonzero(cross).squeeze(1)
+        k = edge[sel]
+        start = _EDGE_START.to(device, dtype)
+        direction = _EDGE_DIR.to(device, dtype)
+        s = ((new_uv[sel] - start[k]) * direction[k]).sum(1) / (direction[k] ** 2).sum(1)
+        s = torch.clamp(s, 0.0, 1.0)
+        twin = torch.from_numpy(surf.topology.twin).to(device)[3 * face[sel] + k]
+        nk = twin % 3
+        new_face[sel] = twin // 3
+        new_uv[sel] = start[nk] + (1.0 - s)[:, None] * direction[nk]  # the twin runs backwards
+        new_entered[sel] = nk
+    new_uv = torch.clamp(new_uv, min=0.0)
+    over = new_uv.sum(1) > 1
+    new_uv = torch.where(over[:, None], new_uv / new_uv.sum(1, keepdim=True), new_uv)
+    return new_face, new_uv, new_entered, cross
+
+
+def _exit(uv: torch.Tensor, step: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Largest ``alpha`` in [0, 1] (inf if never) keeping ``uv + alpha step`` in the triangle,
+    and the edge it leaves through (0: v = 0, 1: u + v = 1, 2: u = 0)."""
+    u, v = uv[:, 0], uv[:, 1]
+    su, sv = step[:, 0], step[:, 1]
+    inf = torch.full_like(u, float("inf"))
+    a_u = torch.where(su < 0, -u / torch.where(su < 0, su, -1.0), inf)
+    a_v = torch.where(sv < 0, -v / torch.where(sv < 0, sv, -1.0), inf)
+    sw = su + sv
+    a_w = torch.where(sw > 0, (1 - u - v) / torch.where(sw > 0, sw, 1.0), inf)
+    return torch.stack([a_v, a_w, a_u], 1).min(1)
+
+
+def _along_edge(step: torch.Tensor, edge: torch.Tensor) -> torch.Tensor:
+    """The component of ``step`` along edge ``edge`` (its outward part removed)."""
+    d = _EDGE_DIR.to(step.device, step.dtype)[edge]
+    return d * ((step * d).sum(1, keepdim=True) / (d * d).sum(1, keepdim=True))

@@ -1,0 +1,68 @@
+"""Foot points against brute force on a dense limit tessellation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from meshes import random_closed_mesh
+from scipy.spatial import cKDTree
+
+import loopdiff
+from fitting.projection import foot_points
+
+
+@pytest.fixture(scope="module")
+def scene():
+    v, f = random_closed_mesh(seed=1, flips=100, subdivisions=2)
+    surf = loopdiff.LoopSurface(f)
+    x = torch.from_numpy(v)
+    rng = np.random.default_rng(0)
+    n = 20_000
+    face = torch.from_numpy(rng.integers(len(f), size=n))
+    uv = torch.from_numpy(rng.dirichlet([1, 1, 1], n)[:, 1:])
+    diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+    pts = surf(x, face, uv) + 0.002 * diag * torch.from_numpy(rng.standard_normal((n, 3)))
+    dense = surf.tessellate(x, 6)[0].numpy()
+    brute, _ = cKDTree(dense).query(pts.numpy())
+    return surf, x, pts, brute, diag
+
+
+def test_foot_points_are_as_close_as_brute_force(scene):
+    surf, x, pts, brute, diag = scene
+    fp = foot_points(surf, x, pts)
+    d = fp.distance.numpy()
+    # Brute force over ~1.3M surface samples is an upper bound of the true distance.
+    assert np.mean(d <= brute + 1e-9 * diag) >= 0.999
+    assert (d - brute).max() <= 5e-3 * diag  # rare other local minima stay close
+    assert fp.converged.float().mean() >= 0.98  # the rest converge linearly near EVs
+
+
+def test_residual_is_normal_to_the_surface_at_converged_foot_points(scene):
+    surf, x, pts, _, _ = scene
+    fp = foot_points(surf, x, pts)
+    r = surf.evaluate(x, fp.face, fp.uv)
+    res = pts - r.position
+    interior = fp.converged & (fp.uv.min(1).values > 1e-6) & (fp.uv.sum(1) < 1 - 1e-6)
+    cos_u = (res * r.du).sum(1).abs() / (res.norm(dim=1) * r.du.norm(dim=1))
+    cos_v = (res * r.dv).sum(1).abs() / (res.norm(dim=1) * r.dv.norm(dim=1))
+    assert interior.float().mean() > 0.9
+    assert cos_u[interior].max() < 1e-5 and cos_v[interior].max() < 1e-5
+    assert torch.allclose(fp.position, r.position) and torch.allclose(fp.normal, r.normal)
+    sd = fp.signed_distance(pts)
+    assert torch.allclose(sd.abs()[interior], fp.distance[interior], rtol=1e-6)
+
+
+def test_warm_start_from_previous_foot_points(scene):
+    surf, x, pts, _, _ = scene
+    first = foot_points(surf, x, pts)
+    moved = x * 1.001
+    again = foot_points(surf, moved, pts, previous=first)
+    cold = foot_points(surf, moved, pts)
+    assert np.mean(again.distance.numpy() <= cold.distance.numpy() + 1e-12) >= 0.999
+
+
+def test_bad_points_are_rejected(scene):
+    surf, x, _, _, _ = scene
+    with pytest.raises(ValueError, match="points"):
+        foot_points(surf, x, torch.zeros((0, 3), dtype=x.dtype))
