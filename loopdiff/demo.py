@@ -14,9 +14,6 @@ Run ``python -m loopdiff.demo --out out/demo`` (``make demo``).  Everything is g
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -26,6 +23,7 @@ import numpy as np
 import torch
 
 from . import LoopSurface, MeshTopology, eigenstructure, save_mesh, subdivide, to_trimesh
+from .io import save_json
 
 __all__ = [
     "blob_mesh",
@@ -378,24 +376,9 @@ def eigenbasis_functions(
 
 
 # ----------------------------------------------------------------------------- main
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` as JSON atomically (temporary file in the same folder, then rename)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".json", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Write ``data`` as JSON atomically."""
+    save_json(data, path)
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 import trimesh
 
-__all__ = ["load_mesh", "save_mesh", "to_trimesh"]
+__all__ = ["load_mesh", "save_json", "save_mesh", "to_trimesh", "write_atomic"]
 
 
 def _np(x: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -29,24 +31,43 @@ def to_trimesh(
     return mesh
 
 
-def save_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> Path:
-    """Write ``mesh`` to ``path`` (format from the suffix) atomically: a temporary file in the
-    same folder is renamed over the target, so readers never see a half-written file."""
+def write_atomic(path: str | os.PathLike[str], write: Callable[[str], object]) -> Path:
+    """Call ``write(tmp)`` on a temporary file next to ``path``, then rename it over ``path``.
+
+    Readers never see a half-written file, and an interrupted or failing write leaves the old
+    file (if any) in place.  The file gets the usual permissions (``0666 & ~umask``).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    suffix = path.suffix.lower().lstrip(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".{suffix}", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
-        mesh.export(tmp, file_type=suffix)
+        write(tmp)
         umask = os.umask(0)
         os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
+
+
+def save_json(data: object, path: str | os.PathLike[str]) -> Path:
+    """Write ``data`` as indented JSON atomically."""
+
+    def write(tmp: str) -> None:
+        with open(tmp, "w") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+
+    return write_atomic(path, write)
+
+
+def save_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> Path:
+    """Write ``mesh`` to ``path`` (format from the suffix) atomically (:func:`write_atomic`)."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    return write_atomic(path, lambda tmp: mesh.export(tmp, file_type=suffix))
 
 
 def load_mesh(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,6 @@ Arrays may be numpy arrays or torch tensors (detached and moved to the CPU here)
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -592,25 +591,12 @@ def plot_height_field(
     return ax
 
 
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int | None = None) -> Path:
-    """Write ``fig`` as PNG atomically (temporary file in the same folder, then ``os.replace``)
-    and close it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
+    """Write ``fig`` as PNG atomically (:func:`loopdiff.io.write_atomic`) and close it."""
+    from .io import write_atomic
+
+    resolution = dpi if dpi is not None else fig.dpi
     try:
-        fig.savefig(tmp, format="png", dpi=dpi if dpi is not None else fig.dpi)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
-        os.replace(tmp, path)
+        return write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=resolution))
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         _pyplot().close(fig)
-    return path
