@@ -1,0 +1,138 @@
+"""Second-order inner solve with optimistix: Levenberg–Marquardt / Gauss–Newton in JAX.
+
+For fixed foot points the objective is a sum of squares of residuals linear in the control
+vertices (:mod:`fitting.objective`).  The residual is written in JAX from the padded sparse rows
+(gathers and a scatter-add when transposed), so JAX can linearize *and transpose* it; a torch
+function behind ``jax.pure_callback`` could not be transposed (DESIGN.md §5).  The linear
+solves are matrix-free: conjugate gradients on the normal equations (``lx.Normal(lx.CG)``), never
+a dense Jacobian (the dense QR default took 46 s on a 6000×900 toy problem here, CG 0.05 s).
+
+Shapes are padded to multiples of four so that repeated outer iterations hit JAX's compilation
+cache instead of recompiling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .objective import LinearTerms
+
+__all__ = ["LMResult", "solve_lm"]
+
+
+@dataclass
+class LMResult:
+    """Outcome of one inner solve: new vertices, optimistix status and step count."""
+
+    vertices: np.ndarray
+    result: str
+    steps: int
+    loss: float
+
+
+def _jax() -> tuple[Any, Any, Any, Any]:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import lineax as lx
+    import optimistix as optx
+
+    return jax, jnp, lx, optx
+
+
+def _residual(x: Any, args: Any) -> Any:
+    """Stacked weighted residuals (module level, so JAX's compilation cache is reused)."""
+    import jax.numpy as jnp
+
+    packed, diag = args
+    out = []
+    for t in packed:
+        ax = jnp.einsum("rk,rkc->rc", t["value"], x[t["index"]])
+        diff = (ax - t["target"]) / diag
+        if "normal" in t:
+            diff = jnp.sum(diff * t["normal"], axis=1, keepdims=True)
+        out.append((t["sqrt_w"][:, None] * diff).reshape(-1))
+    return jnp.concatenate(out)
+
+
+def _pad_rows(t: dict[str, np.ndarray], rows: int) -> dict[str, np.ndarray]:
+    extra = rows - len(t["index"])
+    out = {}
+    for key, val in t.items():
+        pad = [(0, extra)] + [(0, 0)] * (val.ndim - 1)
+        out[key] = np.pad(val, pad)  # zero weight: padded rows contribute nothing
+    return out
+
+
+def solve_lm(
+    terms: LinearTerms,
+    vertices: np.ndarray,
+    *,
+    method: str = "gn",
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    max_steps: int = 2,
+    lsmr_steps: int = 200,
+) -> LMResult:
+    """Minimise ``Σ_t Σ_rows w (A X − b)²`` over ``X`` with optimistix.
+
+    The unknowns are rescaled by the column norms of the Jacobian (Jacobi preconditioning by a
+    change of variables: vertices seen by many points and vertices only held by the smoothness
+    term get comparable scales), and each linear solve is LSMR on the Jacobian itself (better
+    conditioned than CG on the normal equations).  The residual is linear in ``X``, so one
+    Gauss–Newton step from the current vertices solves it; ``max_steps=2`` confirms it.
+
+    Args:
+        terms: the linear terms for the current foot points.
+        vertices: ``(V, 3)`` starting control points.
+        method: ``"gn"`` (Gauss–Newton, default) or ``"lm"`` (Levenberg–Marquardt).
+        rtol, atol: optimistix tolerances on the (scaled) vertices.
+        max_steps: nonlinear steps.
+        lsmr_steps: LSMR iterations per linear solve.
+    """
+    _, jnp, lx, optx = _jax()
+    diag = terms.diag
+    column = np.zeros(len(vertices))
+    packed = []
+    for t in terms.terms:
+        rows = -(-len(t["index"]) // 1024) * 1024  # pad rows too, for the compilation cache
+        p = _pad_rows(t, rows)
+        packed.append(
+            {
+                "index": jnp.asarray(p["index"]),
+                "value": jnp.asarray(p["value"]),
+                "target": jnp.asarray(p["target"]),
+                "sqrt_w": jnp.asarray(np.sqrt(p["weight"])),
+                **({"normal": jnp.asarray(p["normal"])} if "normal" in t else {}),
+            }
+        )
+        np.add.at(
+            column, t["index"].ravel(), (t["value"] ** 2 * (t["weight"] / diag**2)[:, None]).ravel()
+        )
+    scale = 1.0 / np.sqrt(np.maximum(column, column.max() * 1e-12))
+    linear = lx.LSMR(rtol=1e-10, atol=1e-10, max_steps=lsmr_steps)
+    if method == "lm":
+        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear)
+    elif method == "gn":
+        solver = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=linear)
+    else:
+        raise ValueError(f"method must be 'gn' or 'lm', got {method!r}")
+    args = (packed, diag, jnp.asarray(scale)[:, None])
+    y0 = jnp.asarray(vertices / scale[:, None])
+    sol = optx.least_squares(
+        _scaled_residual, solver, y0, args=args, max_steps=max_steps, throw=False
+    )
+    x = np.asarray(sol.value) * scale[:, None]
+    r = np.asarray(_scaled_residual(sol.value, args))
+    return LMResult(
+        vertices=x, result=str(sol.result), steps=int(sol.stats["num_steps"]), loss=float(r @ r)
+    )
+
+
+def _scaled_residual(y: Any, args: Any) -> Any:
+    packed, diag, scale = args
+    return _residual(y * scale, (packed, diag))

@@ -1,0 +1,220 @@
+"""The fitting objective for fixed foot points: a stack of terms, each linear in the vertices.
+
+With the foot points ``(f_i, u_i, v_i)`` fixed, every limit quantity is ``W · X``, so each term
+below is ``A X − b`` for a sparse ``A``; an outer loop recomputes the foot points ("parameter
+correction").  Terms (Marinov & Kobbelt 2005; Cheng, Wang, Pottmann et al. 2004):
+
+* **tangent distance** ``n_iᵀ (x(f_i, u_i, v_i) − p_i)`` with the foot-point normal ``n_i``
+  fixed: point-to-plane, Gauss–Newton-like convergence.
+* **point distance** ``x(f_i, u_i, v_i) − p_i`` with a small weight: keeps the tangential
+  parametrization from drifting (pure point-to-plane lets the surface slide along itself).
+* **two-sided**: limit-surface samples to their nearest data points, against folds and against
+  the surface bridging over what is not there; robustly weighted so that holes in the scan (where
+  the nearest data point is far) do not pull the surface.
+* **thin plate**: ``x_uu, √2 x_uv, x_vv`` of the limit surface at quadrature points, from the
+  exact second derivatives.
+* **Laplacian**: umbrella operator of the control mesh (optional).
+
+Robust weights (Huber or Cauchy on the distance, scale from the median absolute distance) are
+recomputed with the foot points (iteratively reweighted least squares).  All residuals are
+divided by the data's bounding-box diagonal, so weights are scale-free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from scipy.spatial import cKDTree
+
+from loopdiff import LoopSurface
+
+from .projection import FootPoints
+
+__all__ = ["FitWeights", "LinearTerms", "build_terms", "robust_weights", "thin_plate_rows"]
+
+
+@dataclass(frozen=True)
+class FitWeights:
+    """Relative weights of the objective's terms (dimensionless; defaults scaled to the data).
+
+    Attributes:
+        tangent: point-to-plane distance.
+        point: point-to-point distance (tangential stabilizer).
+        two_sided: surface samples to nearest data points.
+        thin_plate: bending energy of the limit surface.
+        laplacian: umbrella smoothness of the control mesh.
+        robust: ``"cauchy"`` (default; redescending, so outliers lose their influence),
+            ``"huber"`` or ``None``.
+        robust_scale: robust threshold as a multiple of the median distance.
+    """
+
+    tangent: float = 1.0
+    point: float = 0.05
+    two_sided: float = 0.1
+    thin_plate: float = 2e-6
+    laplacian: float = 0.0
+    robust: str | None = "cauchy"
+    robust_scale: float = 3.0
+
+
+@dataclass
+class LinearTerms:
+    """``residual(X) = concat_t sqrt(weight_t) * (A_t X − b_t) / diag`` in ELL (padded) form.
+
+    Each term has ``index (R, K)``, ``value (R, K)`` (rows of ``A`` over the vertices), a
+    ``target (R, 3)`` and, for point-to-plane terms, ``normal (R, 3)`` (the residual is then
+    ``normal · (A X − target)``), plus per-row weights ``(R,)`` that already include the term
+    weight, the robust weight and the 1/rows normalization.
+    """
+
+    terms: list[dict[str, np.ndarray]]
+    diag: float
+
+    def torch_loss(self, x: torch.Tensor) -> torch.Tensor:
+        """The objective (sum of squared weighted residuals) for ``x`` ``(V, 3)``, in torch."""
+        total = x.new_zeros(())
+        for t in self.terms:
+            idx = torch.from_numpy(t["index"])
+            val = torch.from_numpy(t["value"]).to(x.dtype)
+            ax = (val[:, :, None] * x[idx]).sum(1)
+            diff = (ax - torch.from_numpy(t["target"]).to(x.dtype)) / self.diag
+            if "normal" in t:
+                diff = (diff * torch.from_numpy(t["normal"]).to(x.dtype)).sum(1, keepdim=True)
+            w = torch.from_numpy(t["weight"]).to(x.dtype)
+            total = total + (w[:, None] * diff * diff).sum()
+        return total
+
+
+def robust_weights(distance: np.ndarray, kind: str | None, scale: float) -> np.ndarray:
+    """IRLS weights for distances: Huber ``min(1, c/d)`` or Cauchy ``1/(1 + (d/c)²)``,
+    ``c = scale · median(d)``."""
+    if kind is None:
+        return np.ones_like(distance)
+    c = scale * max(float(np.median(distance)), 1e-300)
+    if kind == "huber":
+        return np.minimum(1.0, c / np.maximum(distance, 1e-300))
+    if kind == "cauchy":
+        return 1.0 / (1.0 + (distance / c) ** 2)
+    raise ValueError(f"robust must be 'huber', 'cauchy' or None, got {kind!r}")
+
+
+def _ell(w: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of a torch sparse COO matrix as padded (index, value) arrays."""
+    w = w.coalesce()
+    rows, cols = w.indices().numpy()
+    vals = w.values().numpy()
+    n = w.shape[0]
+    counts = np.bincount(rows, minlength=n)
+    k = int(counts.max()) if counts.size else 1
+    k = -(-k // 4) * 4  # round up: fewer distinct shapes for compiled solvers
+    order = np.argsort(rows, kind="stable")
+    rows, cols, vals = rows[order], cols[order], vals[order]
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    slot = np.arange(rows.size) - start[rows]
+    index = np.zeros((n, k), dtype=np.int64)
+    value = np.zeros((n, k))
+    index[rows, slot] = cols
+    value[rows, slot] = vals
+    return index, value
+
+
+def thin_plate_rows(surf: LoopSurface, level: int = 1) -> dict[str, np.ndarray]:
+    """Second-derivative rows at the centroids of a level-``level`` split of every face.
+
+    Returns the ELL term of ``(x_uu, √2 x_uv, x_vv)`` stacked (3 rows per quadrature point).
+    """
+    den = 1 << level
+    pts = []
+    for i in range(den):
+        for j in range(den - i):
+            pts.append(((i + 1 / 3) / den, (j + 1 / 3) / den))
+            if i + j + 1 < den:
+                pts.append(((i + 2 / 3) / den, (j + 2 / 3) / den))
+    local = np.array(pts)
+    face = np.repeat(np.arange(surf.num_faces), len(local))
+    uv = np.tile(local, (surf.num_faces, 1))
+    f_t, uv_t = torch.from_numpy(face), torch.from_numpy(uv)
+    blocks = []
+    for name, scale in (("duu", 1.0), ("duv", np.sqrt(2.0)), ("dvv", 1.0)):
+        index, value = _ell(surf.basis(f_t, uv_t, derivative=name))
+        blocks.append((index, value * scale))
+    k = max(b[0].shape[1] for b in blocks)
+    index = np.concatenate([np.pad(b[0], ((0, 0), (0, k - b[0].shape[1]))) for b in blocks])
+    value = np.concatenate([np.pad(b[1], ((0, 0), (0, k - b[1].shape[1]))) for b in blocks])
+    return {"index": index, "value": value, "target": np.zeros((len(index), 3))}
+
+
+def laplacian_rows(surf: LoopSurface) -> dict[str, np.ndarray]:
+    """Umbrella operator rows ``x_i − mean(one-ring)`` of the control mesh."""
+    topo = surf.topology
+    n = topo.valence
+    rows = np.repeat(np.arange(topo.num_vertices), n)
+    m = sp.csr_matrix(
+        (np.repeat(-1.0 / np.maximum(n, 1), n), (rows, topo.ring)),
+        shape=(topo.num_vertices, topo.num_vertices),
+    ) + sp.identity(topo.num_vertices)
+    coo = torch.sparse_coo_tensor(np.stack(m.tocoo().coords), m.tocoo().data, size=m.shape)
+    index, value = _ell(coo)
+    return {"index": index, "value": value, "target": np.zeros((len(index), 3))}
+
+
+def build_terms(
+    surf: LoopSurface,
+    vertices: torch.Tensor,
+    points: np.ndarray,
+    foot: FootPoints,
+    weights: FitWeights,
+    diag: float,
+    *,
+    data_tree: cKDTree | None = None,
+    smooth_rows: dict[str, np.ndarray] | None = None,
+    laplacian: dict[str, np.ndarray] | None = None,
+    samples: tuple[np.ndarray, np.ndarray] | None = None,
+) -> LinearTerms:
+    """Assemble the objective's linear terms for the current foot points."""
+    n = len(points)
+    dist = foot.distance.numpy()
+    rob = robust_weights(dist, weights.robust, weights.robust_scale)
+    index, value = _ell(surf.basis(foot.face, foot.uv))
+    terms = []
+    if weights.tangent:
+        terms.append(
+            {
+                "index": index,
+                "value": value,
+                "target": points,
+                "normal": foot.normal.numpy(),
+                "weight": weights.tangent * rob / n,
+            }
+        )
+    if weights.point:
+        terms.append(
+            {"index": index, "value": value, "target": points, "weight": weights.point * rob / n}
+        )
+    if weights.two_sided and samples is not None and data_tree is not None:
+        s_face, s_uv = samples
+        s_index, s_value = _ell(surf.basis(torch.from_numpy(s_face), torch.from_numpy(s_uv)))
+        pos = surf(vertices.detach(), torch.from_numpy(s_face), torch.from_numpy(s_uv)).numpy()
+        d, nearest = data_tree.query(pos, workers=-1)
+        # Robust with the *data* distance scale: where the scan has a hole the nearest point is
+        # far and its weight vanishes, so the surface is not pulled across the hole.
+        c = weights.robust_scale * max(float(np.median(dist)), 1e-300)
+        w2 = 1.0 / (1.0 + (d / c) ** 2)
+        terms.append(
+            {
+                "index": s_index,
+                "value": s_value,
+                "target": points[nearest],
+                "weight": weights.two_sided * w2 / len(s_face),
+            }
+        )
+    if weights.thin_plate and smooth_rows is not None:
+        q = len(smooth_rows["index"])
+        terms.append({**smooth_rows, "weight": np.full(q, weights.thin_plate / q * 3.0)})
+    if weights.laplacian and laplacian is not None:
+        v = len(laplacian["index"])
+        terms.append({**laplacian, "weight": np.full(v, weights.laplacian / v)})
+    return LinearTerms(terms=terms, diag=diag)

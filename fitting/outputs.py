@@ -1,0 +1,119 @@
+"""Outputs of a fit: meshes, metrics and pictures, each written atomically."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+import loopdiff
+from loopdiff.io import save_json
+
+if TYPE_CHECKING:
+    from .points import FitResult
+
+__all__ = ["save_fit"]
+
+
+def save_fit(
+    result: FitResult,
+    outdir: str | os.PathLike[str],
+    *,
+    points: np.ndarray | None = None,
+    level: int = 3,
+    pictures: bool = True,
+) -> dict[str, Path]:
+    """Write ``control.obj``, ``control.ply``, ``limit.ply`` (level-``level`` tessellation with
+    exact normals), ``metrics.json`` (final metrics and per-iteration history), and, with
+    matplotlib, ``convergence.png`` and ``error.png`` (the limit surface coloured by the distance
+    of the nearest data points, relative to the bounding-box diagonal)."""
+    out = Path(outdir)
+    written: dict[str, Path] = {}
+    control = loopdiff.to_trimesh(result.vertices, result.faces)
+    written["control.obj"] = loopdiff.save_mesh(control, out / "control.obj")
+    written["control.ply"] = loopdiff.save_mesh(control, out / "control.ply")
+    x = torch.from_numpy(result.vertices)
+    pts, tris, nrm = result.surface.tessellate(x, level, return_normals=True)
+    written["limit.ply"] = loopdiff.save_mesh(
+        loopdiff.to_trimesh(pts, tris, nrm), out / "limit.ply"
+    )
+    written["metrics.json"] = save_json(
+        {"metrics": result.metrics, "history": result.history}, out / "metrics.json"
+    )
+    if not pictures:
+        return written
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+    except ImportError:  # pictures are optional
+        return written
+    written["convergence.png"] = _convergence(result, out / "convergence.png")
+    if points is not None and result.distances is not None:
+        written["error.png"] = _error_map(
+            result, pts.numpy(), tris.numpy(), points, out / "error.png"
+        )
+    return written
+
+
+def _convergence(result: FitResult, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    from loopdiff.plot import save_figure
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    t = [h["seconds"] for h in result.history]
+    ax.semilogy(t, [h["rms"] for h in result.history], "o-", label="RMS distance")
+    ax.semilogy(t, [h["max"] for h in result.history], "s--", alpha=0.6, label="max distance")
+    ax.axhline(
+        float(result.metrics["rms"]),
+        color="k",
+        lw=0.8,
+        ls=":",  # type: ignore[arg-type]
+        label=f"final RMS (all points) {float(result.metrics['rms']):.2e}",
+    )  # type: ignore[arg-type]
+    ax.set_xlabel("wall time [s]")
+    ax.set_ylabel("distance / bounding-box diagonal")
+    ax.set_title(f"fit_points, method={result.method}: {len(result.faces)} control faces")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def _error_map(
+    result: FitResult, pts: np.ndarray, tris: np.ndarray, data: np.ndarray, path: Path
+) -> Path:
+    from scipy.spatial import cKDTree
+
+    from loopdiff.plot import new_figure, plot_limit_surface, save_figure
+
+    diag = float(result.metrics["diagonal"])  # type: ignore[arg-type]
+    # Colour each limit-mesh vertex by the mean distance of the data points nearest to it.
+    _, nearest = cKDTree(pts).query(data, workers=-1)
+    assert result.distances is not None
+    total = np.bincount(nearest, weights=result.distances, minlength=len(pts))
+    count = np.bincount(nearest, minlength=len(pts))
+    err = np.where(count > 0, total / np.maximum(count, 1), np.nan) / diag
+    vmax = float(np.nanpercentile(err, 99)) if np.isfinite(err).any() else 1.0
+    fig, axes = new_figure(ncols=2, size=(14, 7))
+    for ax, view in zip(axes, [(20.0, -60.0), (20.0, 120.0)], strict=True):
+        plot_limit_surface(
+            pts,
+            tris,
+            ax=ax,
+            color_by=np.nan_to_num(err, nan=0.0),
+            cmap="viridis",
+            vmin=0.0,
+            vmax=vmax,
+            view=view,
+            colorbar_label="distance / diagonal (no data: 0)",
+        )
+    fig.suptitle(
+        f"fit error: RMS {float(result.metrics['rms']):.2e} of the diagonal, "  # type: ignore[arg-type]
+        f"{int(result.metrics['points'])} points"
+    )  # type: ignore[call-overload]
+    return save_figure(fig, path)

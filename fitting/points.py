@@ -1,0 +1,304 @@
+"""``fit_points``: fit a Loop control mesh to a point cloud (the project's main job).
+
+The fit alternates two steps (parameter correction):
+
+1. foot points — the exact closest point of the current limit surface to every data point
+   (:func:`fitting.projection.foot_points`);
+2. a solve for the control vertices with the foot points fixed, where the objective
+   (:mod:`fitting.objective`) is a sum of squares linear in the vertices:
+   ``method="lm"`` solves it with optimistix Levenberg–Marquardt and matrix-free CG
+   (:mod:`fitting.lm`), ``"adam"`` and ``"lbfgs"`` take torch optimizer steps through the same
+   objective.
+
+Every outer iteration is recorded (loss, RMS and max distance relative to the bounding-box
+diagonal, wall time).  With ``outdir`` a checkpoint is written atomically after each iteration;
+Ctrl-C ends the fit cleanly with the best control mesh so far on disk, and ``resume=`` continues
+from a checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+import loopdiff
+from loopdiff import LoopSurface
+
+from .lm import solve_lm
+from .objective import FitWeights, build_terms, laplacian_rows, thin_plate_rows
+from .projection import FootPoints, foot_points
+from .scans import bounding_box_diagonal, check_points
+
+__all__ = ["FitResult", "fit_points"]
+
+METHODS = ("lm", "adam", "lbfgs")
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit_points`.
+
+    Attributes:
+        vertices: ``(V, 3)`` fitted control points.
+        faces: ``(F, 3)`` control faces.
+        surface: the :class:`loopdiff.LoopSurface` of ``faces``.
+        history: one dict per outer iteration: ``iteration, seconds, loss, rms, max`` (distances
+            relative to the bounding-box diagonal, on the fitting subset).
+        metrics: final metrics on *all* points: ``rms, mean, max, p95, p99`` (relative), the
+            diagonal, counts, time, status (``"converged"``, ``"iterations"``, ``"time"``,
+            ``"interrupted"``).
+        method: the solver used.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    surface: LoopSurface
+    history: list[dict[str, float]] = field(default_factory=list)
+    metrics: dict[str, object] = field(default_factory=dict)
+    method: str = "lm"
+    distances: np.ndarray | None = None  # (N,) final point-to-limit-surface distances
+
+
+def fit_points(
+    points: object,
+    init: tuple[np.ndarray, np.ndarray] | None = None,
+    faces: int = 2000,
+    *,
+    method: str = "lm",
+    iterations: int = 15,
+    weights: FitWeights | None = None,
+    sample: int | None = 100_000,
+    seed: int = 0,
+    tolerance: float = 1e-3,
+    time_limit: float | None = None,
+    inner_steps: int | None = None,
+    solver: str = "gn",
+    learning_rate: float = 2e-3,
+    outdir: str | os.PathLike[str] | None = None,
+    resume: str | os.PathLike[str] | None = None,
+    progress: bool = False,
+) -> FitResult:
+    """Fit the limit surface of a Loop control mesh to ``points``.
+
+    Args:
+        points: ``(N, 3)`` data (array or tensor); NaN/Inf or empty input raises ValueError.
+        init: the initial control mesh ``(vertices, faces)``; by default one is built from the
+            points (:func:`fitting.init.initial_mesh`) with about ``faces`` faces.
+        faces: face count of the automatic initial mesh.
+        method: ``"lm"`` (default), ``"adam"`` or ``"lbfgs"``.
+        iterations: outer iterations (foot points + solve) at most.
+        weights: objective weights (:class:`fitting.objective.FitWeights`).
+        sample: fit on a random subset of this many points (None: all); the final metrics
+            always use all points.
+        seed: makes the subset, the initial mesh and the optimizers reproducible.
+        tolerance: stop when the relative RMS improvement of an iteration is below this.
+        time_limit: stop after this many seconds (checked between iterations).
+        inner_steps: optimizer steps per outer iteration for adam (30) and lbfgs (20).
+        solver: for ``method="lm"``: optimistix ``"gn"`` (Gauss–Newton) or ``"lm"``
+            (Levenberg–Marquardt); the inner problem is linear, so Gauss–Newton is exact.
+        learning_rate: Adam's step size, relative to the bounding-box diagonal.
+        outdir: write checkpoints and, at the end, the outputs (:func:`save_fit`) here.
+        resume: a checkpoint (``checkpoint.npz``) to continue from.
+        progress: show a tqdm progress bar with the current RMS.
+
+    Returns:
+        :class:`FitResult`.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    pts = check_points(points)
+    diag = bounding_box_diagonal(pts)
+    if diag <= 0:
+        raise ValueError("points are all identical: there is no surface to fit")
+    weights = weights or FitWeights()
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    history: list[dict[str, float]] = []
+    start_iter = 0
+    if resume is not None:
+        ck = np.load(resume)
+        v0, f0 = ck["vertices"], ck["faces"]
+        history = json.loads(str(ck["history"]))
+        start_iter = len(history)
+    elif init is not None:
+        from .init import mesh_from_user
+
+        v0, f0 = mesh_from_user(*init)
+    else:
+        from .init import initial_mesh
+
+        v0, f0 = initial_mesh(pts, faces=faces, seed=seed)
+    surf = LoopSurface(f0)
+    x = torch.from_numpy(np.array(v0, dtype=np.float64))
+    subset = (
+        pts
+        if sample is None or len(pts) <= sample
+        else pts[np.sort(rng.choice(len(pts), size=sample, replace=False))]
+    )
+    sub_t = torch.from_numpy(subset)
+    tree = cKDTree(subset)
+    smooth = thin_plate_rows(surf) if weights.thin_plate else None
+    lap = laplacian_rows(surf) if weights.laplacian else None
+    grid = surf.tessellation(2)
+    samples = (grid.face, grid.uv)
+    steps = inner_steps or {"lm": 2, "adam": 30, "lbfgs": 20}[method]
+    optimizer = _torch_optimizer(method, x, diag, learning_rate, steps)
+
+    t0 = time.perf_counter() - (history[-1]["seconds"] if history else 0.0)
+    status = "iterations"
+    foot: FootPoints | None = None
+    best = (np.inf, x.detach().numpy().copy())
+    bar = _progress(iterations - start_iter, progress)
+    try:
+        for it in range(start_iter, iterations):
+            foot = foot_points(surf, x, sub_t, previous=foot)
+            d = foot.distance.numpy()
+            rms = float(np.sqrt(np.mean(d**2)) / diag)
+            if rms < best[0]:
+                best = (rms, x.detach().numpy().copy())
+            terms = build_terms(
+                surf,
+                x,
+                subset,
+                foot,
+                weights,
+                diag,
+                data_tree=tree,
+                smooth_rows=smooth,
+                laplacian=lap,
+                samples=samples,
+            )
+            if method == "lm":
+                sol = solve_lm(terms, x.detach().numpy(), method=solver)
+                x = torch.from_numpy(sol.vertices)
+                loss = sol.loss
+            else:
+                x, loss = _torch_steps(optimizer, x, terms, steps)
+            history.append(
+                {
+                    "iteration": it,
+                    "seconds": time.perf_counter() - t0,
+                    "loss": loss,
+                    "rms": rms,
+                    "max": float(d.max() / diag),
+                }
+            )
+            if bar is not None:
+                bar.set_postfix(rms=f"{rms:.2e}")
+                bar.update(1)
+            if outdir is not None:
+                _checkpoint(Path(outdir), x.detach().numpy(), f0, history)
+            if len(history) >= 2 and history[-2]["rms"] - rms < tolerance * history[-2]["rms"]:
+                status = "converged"
+                break
+            if time_limit is not None and time.perf_counter() - t0 > time_limit:
+                status = "time"
+                break
+    except KeyboardInterrupt:
+        status = "interrupted"
+    finally:
+        if bar is not None:
+            bar.close()
+
+    # The last solve has no foot points of its own yet: measure it, keep the best mesh.
+    final_foot = foot_points(surf, x, sub_t, previous=foot)
+    rms_last = float(np.sqrt(np.mean(final_foot.distance.numpy() ** 2)) / diag)
+    if rms_last <= best[0] or (status == "interrupted" and not np.isfinite(best[0])):
+        best = (rms_last, x.detach().numpy().copy())
+    x_best = best[1]
+    all_foot = foot_points(surf, torch.from_numpy(x_best), torch.from_numpy(pts))
+    dist = all_foot.distance.numpy()
+    metrics: dict[str, object] = {
+        "rms": float(np.sqrt(np.mean(dist**2)) / diag),
+        "mean": float(dist.mean() / diag),
+        "max": float(dist.max() / diag),
+        "p95": float(np.percentile(dist, 95) / diag),
+        "p99": float(np.percentile(dist, 99) / diag),
+        "diagonal": diag,
+        "points": len(pts),
+        "fit_points": len(subset),
+        "control_vertices": len(x_best),
+        "control_faces": len(f0),
+        "seconds": time.perf_counter() - t0,
+        "iterations": len(history),
+        "status": status,
+        "method": method,
+    }
+    result = FitResult(
+        vertices=x_best,
+        faces=np.asarray(f0),
+        surface=surf,
+        history=history,
+        metrics=metrics,
+        method=method,
+        distances=dist,
+    )
+    if outdir is not None:
+        _checkpoint(Path(outdir), x_best, f0, history)
+        from .outputs import save_fit
+
+        save_fit(result, outdir, points=pts)
+    return result
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="fit", unit="it")
+
+
+def _torch_optimizer(method: str, x: torch.Tensor, diag: float, lr: float, steps: int):
+    if method == "lm":
+        return None
+    x.requires_grad_(True)
+    if method == "adam":
+        return torch.optim.Adam([x], lr=lr * diag)
+    return torch.optim.LBFGS(
+        [x], lr=1.0, max_iter=steps, history_size=20, line_search_fn="strong_wolfe"
+    )
+
+
+def _torch_steps(optimizer, x: torch.Tensor, terms, steps: int) -> tuple[torch.Tensor, float]:
+    if isinstance(optimizer, torch.optim.LBFGS):
+
+        def closure() -> torch.Tensor:
+            optimizer.zero_grad()
+            loss = terms.torch_loss(x)
+            loss.backward()
+            return loss
+
+        loss = optimizer.step(closure)
+        return x, float(loss.detach())
+    loss = torch.zeros(())
+    for _ in range(steps):
+        optimizer.zero_grad()
+        loss = terms.torch_loss(x)
+        loss.backward()
+        optimizer.step()
+    return x, float(loss.detach())
+
+
+def _checkpoint(
+    outdir: Path, vertices: np.ndarray, faces: np.ndarray, history: list[dict[str, float]]
+) -> None:
+    """``checkpoint.npz`` (vertices, faces, history) written atomically."""
+    outdir.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".npz", dir=outdir)
+    os.close(fd)
+    try:
+        np.savez(tmp, vertices=vertices, faces=faces, history=json.dumps(history))
+        os.replace(tmp, outdir / "checkpoint.npz")
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    loopdiff.save_mesh(loopdiff.to_trimesh(vertices, faces), outdir / "control.obj")

@@ -1,0 +1,138 @@
+"""fit_points on analytic ground truth: points sampled from a known limit surface."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+import fitting
+import loopdiff
+from fitting import points as points_module
+
+
+@pytest.fixture(scope="module")
+def truth():
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    rng = np.random.default_rng(0)
+    v = np.asarray(mesh.vertices) * [1.0, 0.8, 0.6] + 0.05 * rng.standard_normal((42, 3))
+    f = np.asarray(mesh.faces)
+    surf = loopdiff.LoopSurface(f)
+    n = 1500
+    face = torch.from_numpy(rng.integers(len(f), size=n))
+    uv = torch.from_numpy(rng.dirichlet([1, 1, 1], n)[:, 1:])
+    clean = surf(torch.from_numpy(v), face, uv).numpy()
+    diag = float(np.linalg.norm(clean.max(0) - clean.min(0)))
+    noise = 1e-3 * diag
+    pts = clean + noise * rng.standard_normal(clean.shape)
+    start = v * 1.08 + 0.01 * diag * rng.standard_normal(v.shape)
+    return v, f, pts, start, diag, noise
+
+
+def _rms_to_truth(res, v, diag):
+    """RMS distance from the fitted limit surface to the true one, relative to the diagonal."""
+    surf = loopdiff.LoopSurface(res.faces)
+    pts, _ = surf.tessellate(torch.from_numpy(res.vertices), 2)
+    fp = fitting.foot_points(loopdiff.LoopSurface(res.faces), torch.from_numpy(v), pts)
+    return float(fp.distance.pow(2).mean().sqrt()) / diag
+
+
+def test_gauss_newton_recovers_the_surface_within_the_noise(truth):
+    v, f, pts, start, diag, noise = truth
+    res = fitting.fit_points(pts, init=(start, f), method="lm", iterations=8, sample=None)
+    # distances to the noisy points: the noise's normal component, ~noise
+    assert res.metrics["rms"] <= 1.15 * noise / diag
+    assert _rms_to_truth(res, v, diag) <= 0.5 * noise / diag
+    assert res.history[0]["rms"] > 5 * res.history[-1]["rms"]
+    for key in ("rms", "max", "p95", "seconds", "status"):
+        assert key in res.metrics
+
+
+@pytest.mark.parametrize("method", ["adam", "lbfgs"])
+def test_torch_optimizers_reduce_the_error(truth, method):
+    _, f, pts, start, diag, noise = truth
+    res = fitting.fit_points(pts, init=(start, f), method=method, iterations=4, sample=None)
+    assert res.history[-1]["rms"] < 0.5 * res.history[0]["rms"]
+    assert res.metrics["rms"] < res.history[0]["rms"]
+
+
+def test_outliers_do_not_wreck_the_fit(truth):
+    v, f, pts, start, diag, noise = truth
+    rng = np.random.default_rng(1)
+    lo, hi = pts.min(0), pts.max(0)
+    outliers = rng.uniform(lo - 0.3 * (hi - lo), hi + 0.3 * (hi - lo), size=(75, 3))
+    data = np.vstack([pts, outliers])
+    res = fitting.fit_points(data, init=(start, f), iterations=8, sample=None)
+    plain = fitting.fit_points(
+        data, init=(start, f), iterations=8, sample=None, weights=fitting.FitWeights(robust=None)
+    )
+    robust_err, plain_err = _rms_to_truth(res, v, diag), _rms_to_truth(plain, v, diag)
+    assert robust_err <= 3.0 * noise / diag  # 5% outliers: within a few noise levels
+    assert robust_err < 0.5 * plain_err
+
+
+def test_outputs_are_written(truth, tmp_path):
+    _, f, pts, start, _, _ = truth
+    fitting.fit_points(pts, init=(start, f), iterations=2, sample=None, outdir=tmp_path)
+    for name in (
+        "control.obj",
+        "control.ply",
+        "limit.ply",
+        "metrics.json",
+        "checkpoint.npz",
+        "convergence.png",
+        "error.png",
+    ):
+        assert (tmp_path / name).stat().st_size > 0, name
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert len(data["history"]) == 2 and data["metrics"]["points"] == len(pts)
+    limit = trimesh.load(tmp_path / "limit.ply", process=False)
+    assert limit.is_watertight
+
+
+def test_interrupt_keeps_the_best_mesh_and_resume_continues(truth, tmp_path, monkeypatch):
+    _, f, pts, start, _, _ = truth
+    calls = {"n": 0}
+    real = points_module.foot_points
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(points_module, "foot_points", flaky)
+    res = fitting.fit_points(pts, init=(start, f), iterations=6, sample=None, outdir=tmp_path)
+    monkeypatch.setattr(points_module, "foot_points", real)
+    assert res.metrics["status"] == "interrupted"
+    assert len(res.history) == 2
+    saved = np.load(tmp_path / "checkpoint.npz")
+    assert saved["vertices"].shape == start.shape
+    resumed = fitting.fit_points(pts, iterations=5, sample=None, resume=tmp_path / "checkpoint.npz")
+    assert len(resumed.history) > 2
+    assert resumed.metrics["rms"] <= res.metrics["rms"] * 1.001
+
+
+def test_seed_makes_runs_reproducible(truth):
+    _, f, pts, start, _, _ = truth
+    a = fitting.fit_points(pts, init=(start, f), iterations=2, sample=1000, seed=3)
+    b = fitting.fit_points(pts, init=(start, f), iterations=2, sample=1000, seed=3)
+    assert np.array_equal(a.vertices, b.vertices)
+
+
+@pytest.mark.parametrize(
+    ("bad", "needle"),
+    [(np.zeros((0, 3)), "empty"), (np.full((10, 3), np.nan), "NaN"), (np.zeros((10, 2)), "3")],
+)
+def test_bad_points_are_rejected(bad, needle):
+    with pytest.raises(ValueError, match=needle):
+        fitting.fit_points(bad, init=trimesh.creation.icosphere(1).vertices)
+
+
+def test_unknown_method_is_rejected(truth):
+    _, f, pts, start, _, _ = truth
+    with pytest.raises(ValueError, match="method"):
+        fitting.fit_points(pts, init=(start, f), method="newton")
