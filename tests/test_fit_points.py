@@ -53,7 +53,7 @@ def test_gauss_newton_recovers_the_surface_within_the_noise(truth):
 
 @pytest.mark.parametrize("method", ["adam", "lbfgs"])
 def test_torch_optimizers_reduce_the_error(truth, method):
-    _, f, pts, start, diag, noise = truth
+    _, f, pts, start, _diag, _noise = truth
     res = fitting.fit_points(pts, init=(start, f), method=method, iterations=4, sample=None)
     assert res.history[-1]["rms"] < 0.5 * res.history[0]["rms"]
     assert res.metrics["rms"] < res.history[0]["rms"]
