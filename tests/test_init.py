@@ -1,0 +1,319 @@
+"""Initial control meshes from points (fitting.init.initial_mesh) and from the user.
+
+Oracles are independent of the code under test: the Euler characteristic from counting unique
+edges, closedness from loopdiff's own validation, distances to analytic surfaces (sphere, torus)
+and, for the real bunny scan, exact point-to-mesh distances from trimesh.  Tests marked ``data``
+use ``../shared/data/bunny-scans`` and skip cleanly when it is absent.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+import loopdiff
+from fitting.init import _quadric_collapse, initial_mesh, mesh_from_user
+from loopdiff import MeshTopology, TopologyError
+
+BUNNY_CONF = Path(__file__).resolve().parents[2] / "shared" / "data" / "bunny-scans" / "bun.conf"
+BUNNY_DIAGONAL = 0.2502  # of the Stanford reconstruction, ../shared/data/README.md
+
+
+# ------------------------------------------------------------------------------------ helpers
+def sphere_points(n: int, rng: np.random.Generator) -> np.ndarray:
+    p = rng.normal(size=(n, 3))
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def torus_points(n: int, big: float, small: float, rng: np.random.Generator) -> np.ndarray:
+    """Uniform by area: accept the tube angle v with probability (R + r cos v) / (R + r)."""
+    out: list[np.ndarray] = []
+    while sum(len(o) for o in out) < n:
+        u, v = rng.uniform(0, 2 * np.pi, (2, n))
+        keep = rng.uniform(0, big + small, n) < big + small * np.cos(v)
+        u, v = u[keep], v[keep]
+        ring = big + small * np.cos(v)
+        out.append(np.stack([ring * np.cos(u), ring * np.sin(u), small * np.sin(v)], axis=1))
+    return np.concatenate(out)[:n]
+
+
+def torus_distance(x: np.ndarray, big: float, small: float) -> np.ndarray:
+    q = np.hypot(x[:, 0], x[:, 1]) - big
+    return np.abs(np.hypot(q, x[:, 2]) - small)
+
+
+def euler_characteristic(faces: np.ndarray) -> int:
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.unique(np.sort(e, axis=1), axis=0)
+    return int(np.unique(faces).size - len(edges) + len(faces))
+
+
+def check_closed_mesh(v: np.ndarray, f: np.ndarray, euler: int) -> None:
+    """Closed, manifold, oriented, valence >= 3, outward, no unused vertex, given genus."""
+    assert v.dtype == np.float64 and v.ndim == 2 and v.shape[1] == 3
+    assert f.dtype == np.int64 and f.ndim == 2 and f.shape[1] == 3
+    assert np.isfinite(v).all()
+    assert np.array_equal(np.unique(f), np.arange(len(v))), "unused vertices"
+    topo = MeshTopology.from_faces(f, len(v))  # raises on boundary / non-manifold / valence
+    assert topo.valence.min() >= 3
+    loopdiff.LoopSurface(f, len(v))
+    assert euler_characteristic(f) == euler
+    mesh = trimesh.Trimesh(v, f, process=False)
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert mesh.volume > 0, "faces must be counter-clockwise seen from outside"
+    assert len(trimesh.graph.connected_components(mesh.face_adjacency, min_len=1)) == 1
+
+
+# --------------------------------------------------------------------------- synthetic shapes
+def test_sphere_gives_closed_genus_0_mesh_of_the_requested_size():
+    pts = sphere_points(20_000, np.random.default_rng(1))
+    v, f = initial_mesh(pts, 2000)
+    check_closed_mesh(v, f, euler=2)
+    assert abs(len(f) - 2000) <= 0.05 * 2000
+    deviation = np.abs(np.linalg.norm(v, axis=1) - 1.0)
+    assert deviation.max() < 0.02 * 2.0  # diameter 2
+    assert deviation.mean() < 0.002 * 2.0
+
+
+def test_torus_gives_genus_1():
+    big, small = 1.0, 0.35
+    pts = torus_points(30_000, big, small, np.random.default_rng(2))
+    v, f = initial_mesh(pts, 1500)
+    check_closed_mesh(v, f, euler=0)
+    assert abs(len(f) - 1500) <= 0.05 * 1500
+    assert torus_distance(v, big, small).max() < 0.02 * 2 * (big + small)
+
+
+def test_sphere_with_a_hole_is_closed_and_follows_the_data():
+    pts = sphere_points(20_000, np.random.default_rng(3))
+    pts = pts[pts[:, 2] < 0.7]  # a cap of radius 0.71 removed
+    v, f = initial_mesh(pts, 2000, resolution=0.035)  # diagonal / 100, for speed
+    check_closed_mesh(v, f, euler=2)
+    # Where there are points, the mesh is on the sphere; across the hole it is a cap.
+    _, dist, _ = trimesh.proximity.closest_point(trimesh.Trimesh(v, f, process=False), pts[::5])
+    assert np.sqrt(np.mean(dist**2)) < 0.003 * 2.0
+    below = v[:, 2] < 0.6
+    assert np.abs(np.linalg.norm(v[below], axis=1) - 1.0).max() < 0.02 * 2.0
+    assert v[:, 2].max() < 1.0  # the cap bridges the hole, it does not invent a dome
+
+
+def test_outliers_do_not_add_components_or_bumps():
+    rng = np.random.default_rng(4)
+    sphere = sphere_points(20_000, rng)
+    pts = np.concatenate([sphere, rng.uniform(-1.0, 1.0, (1000, 3))])  # 5 % outliers
+    rng.shuffle(pts)
+    v, f = initial_mesh(pts, 2000, resolution=0.035)
+    check_closed_mesh(v, f, euler=2)  # includes: a single component
+    assert np.abs(np.linalg.norm(v, axis=1) - 1.0).max() < 0.02 * 2.0
+
+
+def test_few_faces_keep_the_genus():
+    pts = torus_points(20_000, 1.0, 0.4, np.random.default_rng(5))
+    v, f = initial_mesh(pts, 300, resolution=0.03)
+    check_closed_mesh(v, f, euler=0)
+    assert abs(len(f) - 300) <= 0.05 * 300
+
+
+def test_explicit_resolution_and_closing():
+    pts = sphere_points(10_000, np.random.default_rng(6))
+    pts = pts[pts[:, 2] < 0.8]  # a hole of radius 0.6
+    v, f = initial_mesh(pts, 800, resolution=0.04, closing=0.7, refine=0)
+    check_closed_mesh(v, f, euler=2)
+    with pytest.raises(ValueError, match="closing"):
+        initial_mesh(pts, 800, closing=0.1)  # too small to bridge the hole
+
+
+def test_thin_closed_object_without_a_cavity():
+    box = trimesh.creation.box((1.0, 1.0, 0.06))
+    pts = trimesh.sample.sample_surface(box, 20_000, seed=9)[0]
+    v, f = initial_mesh(pts, 1000, resolution=0.012)  # no cavity at the coarse scale
+    check_closed_mesh(v, f, euler=2)
+    assert np.abs(v[:, 2]).max() < 0.03 + 0.01
+    assert trimesh.Trimesh(v, f, process=False).volume == pytest.approx(0.06, rel=0.1)
+
+
+def test_is_deterministic():
+    pts = sphere_points(3000, np.random.default_rng(7))
+    a = initial_mesh(pts, 400, seed=3, resolution=0.05)
+    b = initial_mesh(pts, 400, seed=3, resolution=0.05)
+    assert np.array_equal(a[1], b[1]) and np.allclose(a[0], b[0])
+
+
+def test_careful_decimator_keeps_topology():
+    ico = trimesh.creation.icosphere(subdivisions=2)  # 320 faces
+    v, f = _quadric_collapse(np.asarray(ico.vertices), np.asarray(ico.faces, np.int64), 60)
+    check_closed_mesh(v, f, euler=2)
+    assert len(f) == 60
+    assert np.abs(np.linalg.norm(v, axis=1) - 1.0).max() < 0.1
+    # A tetrahedron is as far as a sphere can go.
+    v, f = _quadric_collapse(np.asarray(ico.vertices), np.asarray(ico.faces, np.int64), 2)
+    check_closed_mesh(v, f, euler=2)
+    assert len(f) == 4
+    # A torus keeps its handle however far it is pushed.
+    tor = trimesh.creation.torus(
+        major_radius=1.0, minor_radius=0.3, major_sections=24, minor_sections=12
+    )
+    v, f = _quadric_collapse(np.asarray(tor.vertices), np.asarray(tor.faces, np.int64), 2)
+    check_closed_mesh(v, f, euler=0)
+
+
+# ------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize(
+    ("points", "match"),
+    [
+        (np.zeros((0, 3)), "empty"),
+        (np.zeros((100, 2)), r"shape \(N, 3\)"),
+        (np.array([[0.0, 0.0, 0.0]] * 50 + [[np.nan, 0.0, 0.0]]), "NaN"),
+        (np.array([[0.0, 0.0, np.inf]] * 50), "NaN or Inf"),
+        (np.ones((100, 3)), "identical"),
+        (np.eye(3), "at least 10"),
+        ("not points", "array"),
+    ],
+)
+def test_bad_points_raise_value_error(points, match):
+    with pytest.raises(ValueError, match=match):
+        initial_mesh(points, 100)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"faces": 10}, "at least 20"),
+        ({"faces": 2000.5}, "integer"),
+        ({"resolution": -1.0}, "resolution"),
+        ({"closing": float("nan")}, "closing"),
+        ({"refine": -1}, "refine"),
+    ],
+)
+def test_bad_arguments_raise_value_error(kwargs, match):
+    pts = sphere_points(1000, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=match):
+        initial_mesh(pts, **kwargs)
+
+
+def test_points_that_enclose_nothing_raise_value_error():
+    rng = np.random.default_rng(8)
+    plane = np.c_[rng.uniform(-1, 1, (5000, 2)), np.zeros(5000)]
+    with pytest.raises(ValueError, match="enclose"):
+        initial_mesh(plane, 500)
+
+
+# ------------------------------------------------------------------------- mesh_from_user
+def unmerged_icosphere() -> tuple[np.ndarray, np.ndarray]:
+    """An icosphere with its own copy of every vertex for every face (a 'triangle soup')."""
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    soup = np.asarray(ico.vertices)[np.asarray(ico.faces)].reshape(-1, 3)
+    return soup, np.arange(len(soup)).reshape(-1, 3)
+
+
+def test_mesh_from_user_merges_duplicates_and_drops_degenerate_faces():
+    v, f = unmerged_icosphere()
+    nf = len(f)
+    # A face that collapses once duplicates merge, and one that repeats an index outright.
+    v = np.vstack([v, v[f[0, 0]]])
+    f = np.vstack([f, [f[0, 0], len(v) - 1, f[0, 1]], [f[1, 0], f[1, 0], f[1, 2]]])
+    vv, ff = mesh_from_user(v, f)
+    assert len(vv) == 42 and len(ff) == nf
+    check_closed_mesh(vv, ff, euler=2)
+
+
+def test_mesh_from_user_flips_an_inside_out_mesh():
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    vv, ff = mesh_from_user(ico.vertices, np.asarray(ico.faces)[:, ::-1])
+    check_closed_mesh(vv, ff, euler=2)
+
+
+def test_mesh_from_user_accepts_torch_tensors():
+    torch = pytest.importorskip("torch")
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    vv, ff = mesh_from_user(torch.tensor(ico.vertices), torch.tensor(ico.faces))
+    check_closed_mesh(vv, ff, euler=2)
+
+
+def test_mesh_from_user_errors_name_the_problem():
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces)
+    with pytest.raises(TopologyError, match="boundary"):
+        mesh_from_user(v, f[1:])
+    flipped = f.copy()
+    flipped[0] = flipped[0, ::-1]
+    with pytest.raises(TopologyError, match="orientation"):
+        mesh_from_user(v, flipped)
+    with pytest.raises(TopologyError, match="non-manifold"):
+        mesh_from_user(v, np.vstack([f, f[:1]]))
+    with pytest.raises(TopologyError):
+        mesh_from_user(v, f + len(v))  # out of range
+    bad = v.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="vertex 3"):
+        mesh_from_user(bad, f)
+    with pytest.raises(ValueError, match=r"\(V, 3\)"):
+        mesh_from_user(v[:, :2], f)
+
+
+# ------------------------------------------------------------------------- the real bunny
+def load_bunny_scans(conf: Path) -> np.ndarray:
+    """Merged world-space points of the Stanford scans (``p @ R.as_matrix() + t``)."""
+    try:
+        from fitting.scans import load_registered
+    except ImportError:
+        load_registered = None
+    if load_registered is not None:
+        return load_registered(conf)[0]
+    clouds = []
+    for line in conf.read_text().splitlines():
+        tok = line.split()
+        if not tok or tok[0] != "bmesh":
+            continue
+        with open(conf.parent / tok[1], "rb") as fh:
+            count = 0
+            for raw in fh:
+                text = raw.decode("ascii").strip()
+                if text.startswith("element vertex"):
+                    count = int(text.split()[2])
+                if text == "end_header":
+                    break
+            p = np.loadtxt(fh, max_rows=count, usecols=(0, 1, 2))
+        rot = Rotation.from_quat(np.array(tok[5:9], dtype=float)).as_matrix()
+        clouds.append(p @ rot + np.array(tok[2:5], dtype=float))
+    return np.concatenate(clouds)
+
+
+@pytest.fixture(scope="module")
+def bunny_points() -> np.ndarray:
+    if not BUNNY_CONF.exists():
+        pytest.skip(f"bunny scans not found at {BUNNY_CONF.parent} (see ../shared/data)")
+    pts = load_bunny_scans(BUNNY_CONF)
+    assert len(pts) == 362_272
+    return pts
+
+
+@pytest.mark.data
+def test_bunny_scan_gives_a_close_closed_genus_0_mesh(bunny_points, record_property):
+    pts = bunny_points
+    start = time.perf_counter()
+    v, f = initial_mesh(pts, 2000)
+    seconds = time.perf_counter() - start
+    check_closed_mesh(v, f, euler=2)
+    assert abs(len(f) - 2000) <= 100
+    _, dist, _ = trimesh.proximity.closest_point(trimesh.Trimesh(v, f, process=False), pts[::10])
+    rms = float(np.sqrt(np.mean(dist**2)) / BUNNY_DIAGONAL)
+    record_property("rms_over_diagonal", rms)
+    record_property("seconds", seconds)
+    print(f"bunny: {len(f)} faces in {seconds:.2f} s, RMS / diagonal = {rms:.3e}")
+    assert rms < 2e-3
+
+
+@pytest.mark.data
+def test_bunny_scan_coarse_mesh_stays_manifold(bunny_points):
+    # At a few hundred faces the ears are a triangle or two wide: fast_simplification tends to
+    # leave non-manifold edges there (it does at this resolution), and the careful decimator
+    # has to finish the job.
+    v, f = initial_mesh(bunny_points, 300, resolution=0.0025)
+    check_closed_mesh(v, f, euler=2)
+    assert abs(len(f) - 300) <= 15
