@@ -7,18 +7,27 @@ The pipeline, all on voxel grids:
 
 1. **Hole bridging, coarse** (voxel ``diag / 75``): for growing radii ``r`` the free space
    ``{x : dist(x, points) > r}`` is split into the part connected to the grid border (outside)
-   and the enclosed rest (cavities).  The smallest ``r`` that encloses a substantial cavity
-   bridges every hole of the data; that cavity and that outside, each shrunk by one voxel, become
-   *seeds* (``closing=`` fixes ``r`` instead).
+   and the enclosed rest (cavities).  Below the radius that bridges the holes of the data there
+   are at most small pockets; the smallest ``r`` whose largest cavity has half the volume of the
+   largest cavity of any radius is taken (``closing=`` fixes ``r`` instead).  That cavity and
+   that outside, each shrunk by one voxel, become *seeds*; the Euler characteristic of the
+   closing of the points with radius ``r`` is the topology to expect.  With no cavity at all (a
+   thin object) the search is repeated on the fine grid; still none gives a thin closed object
+   (the closing of the points) or, for an open surface, a ValueError.
 2. **Inside / outside, fine** (voxel ``resolution``, default ``diag / 150``): the free space
    ``{dist > r_s}`` with a small ``r_s`` (1.5 voxels, or more for sparse points) is split between
-   the two seeds by a watershed of the distance to the points.  Fronts meet at the narrowest
-   passages, i.e. across the holes, so a hole never lets the outside in, while concavities of the
-   shape stay outside (a plain morphological closing with the hole-sized radius would web them).
+   the two seeds (plus regions enclosed at ``1.5 r_s`` and ``2 r_s``: the inside of parts too
+   thin for the coarse grid) by a watershed of the distance to the points, only where the
+   outside reaches the inside at all.  Fronts meet at the narrowest passages, i.e. across the
+   holes, while concavities of the shape stay outside (a plain morphological closing with the
+   hole-sized radius would web them).
 3. **Surface**: marching cubes (Lewiner) of a lightly smoothed field whose zero set is the middle
    of the band of the points where it separates inside from outside, the inside/outside
    interface across holes and gaps, and the morphological closing of the points (radius
-   ``r_s``) in thin parts; the largest component is kept.
+   ``r_s``) in thin parts; the largest component is kept.  Where sparse data at the rims of
+   holes makes the voxel topology fragile (a tunnel under a strip of data between two holes),
+   the Euler characteristic differs from the coarse closing's; the surface is then rebuilt on a
+   shifted grid and with a wider band, and the first that agrees is kept.
 4. **Onto the data**: every vertex with scan points nearby is projected onto the PCA plane of its
    24 nearest points (iteratively reweighted against outliers), which removes the grid's bias
    and steps and flattens the bumps that outliers close to the surface leave.
@@ -30,8 +39,9 @@ The pipeline, all on voxel grids:
    hundred faces ``fast_simplification`` can leave non-manifold edges that no retry avoids; then
    a careful quadric decimator with the link condition finishes from the smallest valid result.
 6. **Refinement** (``refine`` iterations, default 3): robust (Cauchy-weighted) point-to-plane
-   least squares of the vertex positions against the points, regularised by a graph Laplacian of
-   the displacement, so that the piecewise-linear mesh itself approximates the points.
+   least squares of the vertex positions against (up to 50,000 of) the points, regularised by
+   the membrane energy of the displacement, so that the piecewise-linear mesh itself
+   approximates the points (on the bunny scan it lowers the RMS distance by about a third).
 
 Loop's limit surface lies slightly inside its control mesh where the mesh is convex (it
 interpolates nothing); a fit started from this mesh moves the vertices outwards by about that
@@ -46,7 +56,7 @@ watershed) and ``fast-simplification`` (quadric decimation), imported when first
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy import ndimage as ndi
@@ -76,6 +86,8 @@ _MLS_NEIGHBOURS = 24
 #: Points used by the refinement (a random subset of larger clouds).
 _REFINE_POINTS = 50_000
 _FACE_TOLERANCE = 0.05
+#: (band growth, grid shift in voxels) of the fine surface's tries when its topology is fragile.
+_TOPOLOGY_RETRIES = ((1.0, 0.0), (1.0, 0.37), (1.3, 0.0), (1.3, 0.61))
 #: Largest fine grid (voxels); a few float64 arrays of this size are alive at once.
 _MAX_VOXELS = 3e7
 
@@ -166,6 +178,14 @@ def _border_labels(lab: np.ndarray) -> np.ndarray:
     return ids[ids > 0]
 
 
+class _Seeds(NamedTuple):
+    grid: _Grid
+    outside: np.ndarray
+    inside: np.ndarray
+    radius: float
+    euler: int | None
+
+
 def _coarse_seeds(
     points: np.ndarray,
     lo: np.ndarray,
@@ -173,7 +193,7 @@ def _coarse_seeds(
     hc: float,
     closing: float | None,
     schedule: tuple[float, ...] = _CLOSING_SCHEDULE,
-) -> tuple[_Grid, np.ndarray, np.ndarray, float]:
+) -> _Seeds:
     """Outside and inside seeds on a coarse grid, and the bridging radius used.
 
     For each radius ``r`` tried, the free space ``dist > r`` splits into the part that reaches
@@ -182,8 +202,9 @@ def _coarse_seeds(
     (and shrinks as ``r`` grows).  The radius chosen is the smallest whose largest cavity has at
     least half the volume of the largest cavity of any radius.
 
-    Returns the grid, the outside and inside seed masks and the radius (length units); the
-    inside mask is empty where no radius encloses a cavity (a thin object, or holes too large).
+    Returns the grid, the outside and inside seed masks, the radius (length units) and the Euler
+    characteristic of the closing; the inside mask is empty (and the Euler characteristic None)
+    where no radius encloses a cavity (a thin object, or holes too large).
     """
     radii = [closing / hc] if closing is not None else list(schedule)
     grid = _Grid(lo, hi, hc, int(np.ceil(max(radii))) + 3)
@@ -209,14 +230,24 @@ def _coarse_seeds(
     r = radii[pick]
     lab, outside_ids, sizes = cavities(r)
     deep = dist > r + 1.0  # one voxel in, so that no seed voxel straddles the data
-    outside = np.isin(lab, outside_ids) & deep
+    outside_r = np.isin(lab, outside_ids)
+    outside = outside_r & deep
     if sizes.max() < _MIN_CAVITY:  # a thin object, or holes too large: no inside seeds
-        return grid, outside, np.zeros_like(outside), r * hc
+        return _Seeds(grid, outside, np.zeros_like(outside), r * hc, None)
     keep = sizes >= max(_MIN_CAVITY, 0.01 * int(sizes.max()))
     inside = keep[lab]
     if (inside & deep).any():
         inside &= deep
-    return grid, outside, inside, r * hc
+    # Euler characteristic of the closing of the points with radius r (its largest component):
+    # the topology to expect, up to handles smaller than r.
+    from skimage.measure import marching_cubes
+
+    field = ndi.gaussian_filter(ndi.distance_transform_edt(~outside_r) - r, 0.7)
+    euler = None
+    if field.max() > 0:
+        v, f, _, _ = marching_cubes(field, 0.0, allow_degenerate=False)
+        euler = _euler(_largest_component(v, f.astype(np.int64))[1])
+    return _Seeds(grid, outside, inside, r * hc, euler)
 
 
 def _solid_surface(
@@ -226,7 +257,7 @@ def _solid_surface(
     hi: np.ndarray,
     h: float,
     rs: float,
-    seeds: tuple[_Grid, np.ndarray, np.ndarray, float],
+    seeds: _Seeds,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Marching-cubes surface of the closed, hole-bridged solid on the fine grid."""
     from skimage.measure import marching_cubes
@@ -240,7 +271,7 @@ def _solid_surface(
     dist.flat[band] = np.where(np.isfinite(exact), exact, dist.flat[band])
     free = dist > rs
 
-    cgrid, outside_c, inside_c, cgrid_r = seeds
+    cgrid, outside_c, inside_c, cgrid_r, _ = seeds
     axes = []
     for a in range(3):
         centre = grid.origin[a] + h * (np.arange(grid.shape[a]) + 0.5)
@@ -691,9 +722,18 @@ def initial_mesh(
 
     Raises:
         ValueError: bad points (empty, wrong shape, NaN / Inf, fewer than 10, all identical),
-            bad arguments, or points that enclose no volume even with holes bridged.
+            bad arguments, or points that enclose no volume even with holes bridged (an open
+            surface such as a single plane or hemisphere).
         RuntimeError: when no valid mesh of that size could be made (e.g. far too few faces for
             the genus of the data).
+
+    Warns:
+        RuntimeWarning: when the points enclose no cavity and are meshed as a thin closed
+            object, or when the mesh's topology differs from that of the hole-bridging closing
+            (a small handle, or a tunnel through sparse data).
+
+    Timing: about 3-4 s for the 362,272 points of the bunny scan at 2000 faces on 2 CPU cores,
+    16 s at 20,000 faces.
     """
     pts = _check_points(points)
     target = _check_count(faces)
@@ -721,15 +761,37 @@ def initial_mesh(
         h = diag / min(divisions, _MAX_DIVISIONS)
     hc = max(diag / _COARSE_DIVISIONS, 2.0 * h)
     seeds = _coarse_seeds(pts, lo, hi, hc, closing)
-    if not seeds[2].any() and closing is None and hc > h:
+    if not seeds.inside.any() and closing is None and hc > h:
         # No cavity at the coarse scale: maybe a thin object, whose inside shows at the fine one.
         fine = _coarse_seeds(pts, lo, hi, h, None, schedule=_CLOSING_SCHEDULE[:7])
-        if fine[2].any():
+        if fine.inside.any():
             seeds = fine
-    hollow = bool(seeds[2].any())
+    hollow = bool(seeds.inside.any())
+
+    def surface(h: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """The fine surface.  Where the voxel topology is fragile (sparse data at the rims of
+        holes can leave a tunnel), its Euler characteristic differs from that of the coarse
+        closing: then retry on a shifted grid and with a larger band, and keep the first that
+        agrees (else the first, with a warning)."""
+        results = []
+        for grow, shift in _TOPOLOGY_RETRIES:
+            rs = grow * max(1.5 * h, 2.5 * spacing)
+            v, t = _solid_surface(pts, tree, lo - shift * h, hi, h, rs, seeds)
+            if seeds.euler is None or _euler(t) == seeds.euler:
+                return v, t, rs
+            results.append((v, t, rs))
+        warnings.warn(
+            f"the mesh has Euler characteristic {_euler(results[0][1])}, the closing of the points "
+            f"at the hole-bridging radius {seeds.radius:g} has {seeds.euler}: a handle smaller "
+            "than that radius, or a tunnel through sparsely sampled data (a finer or coarser "
+            "resolution=, or closing=, may change it)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return results[0]
+
     for _pass in range(3):
-        rs = max(1.5 * h, 2.5 * spacing)
-        verts, tris = _solid_surface(pts, tree, lo, hi, h, rs, seeds)
+        verts, tris, rs = surface(h)
         if not hollow:
             # No enclosed cavity: the closing of the points.  A thin closed object gives a
             # solid of some thickness; an open surface gives a sliver, which is refused.
@@ -737,25 +799,21 @@ def initial_mesh(
             area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
             if abs(_signed_volume(verts, tris)) < 0.25 * h * area:
                 raise ValueError(_NO_VOLUME)
-            if _pass == 0:
-                warnings.warn(
-                    "the points enclose no cavity even with holes bridged up to "
-                    + (
-                        f"closing={closing:g}"
-                        if closing is not None
-                        else "a quarter of the diagonal"
-                    )
-                    + ": meshed as a thin closed object (if the data has larger holes, pass a "
-                    "larger closing=)",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
         if len(tris) >= 4 * target or h_user is not None:
             break
         finer = h * np.sqrt(len(tris) / (6.0 * target))  # for the requested count
         if _voxels(lo, hi, finer) > _MAX_VOXELS:
             break
         h = finer
+    if not hollow:
+        warnings.warn(
+            "the points enclose no cavity even with holes bridged up to "
+            + (f"closing={closing:g}" if closing is not None else "a quarter of the diagonal")
+            + ": meshed as a thin closed object (if the data has larger holes, pass a larger "
+            "closing=)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     if len(tris) < target:
         raise RuntimeError(
             f"the voxel surface has only {len(tris)} faces, fewer than the {target} requested; "
@@ -809,7 +867,10 @@ def mesh_from_user(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"vertex {row} is not finite: {v[row].tolist()}")
     if hasattr(faces, "detach") and hasattr(faces, "cpu"):
         faces = faces.detach().cpu().numpy()
-    arr = np.asarray(faces) if not isinstance(faces, np.ndarray) else faces
+    try:
+        arr = np.asarray(faces)
+    except ValueError:  # ragged: as_faces names the bad face
+        arr = np.zeros((0, 0))
     if arr.ndim == 2 and arr.shape[1] == 3 and arr.dtype.kind in "iuf" and len(arr):
         same = (arr[:, 0] == arr[:, 1]) | (arr[:, 1] == arr[:, 2]) | (arr[:, 2] == arr[:, 0])
         if same.all():

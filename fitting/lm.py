@@ -76,7 +76,8 @@ def solve_lm(
     rtol: float = 1e-6,
     atol: float = 1e-9,
     max_steps: int = 2,
-    lsmr_steps: int = 200,
+    lsmr_steps: int = 400,
+    lsmr_tol: float = 1e-6,
 ) -> LMResult:
     """Minimise ``Σ_t Σ_rows w (A X − b)²`` over ``X`` with optimistix.
 
@@ -92,7 +93,8 @@ def solve_lm(
         method: ``"gn"`` (Gauss–Newton, default) or ``"lm"`` (Levenberg–Marquardt).
         rtol, atol: optimistix tolerances on the (scaled) vertices.
         max_steps: nonlinear steps.
-        lsmr_steps: LSMR iterations per linear solve.
+        lsmr_steps: LSMR iterations per linear solve at most.
+        lsmr_tol: LSMR relative tolerance (the outer iterations correct what is left).
     """
     _, jnp, lx, optx = _jax()
     diag = terms.diag
@@ -114,7 +116,7 @@ def solve_lm(
             column, t["index"].ravel(), (t["value"] ** 2 * (t["weight"] / diag**2)[:, None]).ravel()
         )
     scale = 1.0 / np.sqrt(np.maximum(column, column.max() * 1e-12))
-    linear = lx.LSMR(rtol=1e-10, atol=1e-10, max_steps=lsmr_steps)
+    linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
     if method == "lm":
         solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear)
     elif method == "gn":

@@ -101,8 +101,9 @@ def robust_weights(distance: np.ndarray, kind: str | None, scale: float) -> np.n
     raise ValueError(f"robust must be 'huber', 'cauchy' or None, got {kind!r}")
 
 
-def _ell(w: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of a torch sparse COO matrix as padded (index, value) arrays."""
+def _ell(w: torch.Tensor, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of a torch sparse COO matrix as padded (index, value) arrays of ``width`` columns
+    (default: the longest row, rounded up to a multiple of 4)."""
     w = w.coalesce()
     rows, cols = w.indices().numpy()
     vals = w.values().numpy()
@@ -110,6 +111,10 @@ def _ell(w: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     counts = np.bincount(rows, minlength=n)
     k = int(counts.max()) if counts.size else 1
     k = -(-k // 4) * 4  # round up: fewer distinct shapes for compiled solvers
+    if width is not None:
+        if width < k:
+            raise ValueError(f"row of {k} entries does not fit width {width}")
+        k = width
     order = np.argsort(rows, kind="stable")
     rows, cols, vals = rows[order], cols[order], vals[order]
     start = np.r_[0, np.cumsum(counts)[:-1]]
@@ -161,6 +166,22 @@ def laplacian_rows(surf: LoopSurface) -> dict[str, np.ndarray]:
     return {"index": index, "value": value, "target": np.zeros((len(index), 3))}
 
 
+def basis_width(surf: LoopSurface) -> int:
+    """Most nonzeros of any row of :meth:`LoopSurface.basis` on this mesh (one probe point per
+    leaf patch, at its centre), rounded up to a multiple of 4: a fixed padded width keeps the
+    shapes of compiled solvers constant across outer iterations."""
+    lay = surf.layout
+    face = np.repeat(np.arange(surf.num_faces), np.where(lay.face_isolated, 4, 1))
+    # one point inside each of the four sub-faces of isolated faces, the centroid otherwise
+    sub = np.concatenate([np.arange(4) if iso else [4] for iso in lay.face_isolated])
+    probes = np.array(
+        [[1 / 6, 1 / 6], [2 / 3, 1 / 6], [1 / 6, 2 / 3], [1 / 3, 1 / 3], [1 / 3, 1 / 3]]
+    )
+    w = surf.basis(torch.from_numpy(face), torch.from_numpy(probes[sub]))
+    counts = np.bincount(w.coalesce().indices()[0].numpy(), minlength=len(face))
+    return -(-int(counts.max()) // 4) * 4 + 4  # a margin: rows vary a little inside a patch
+
+
 def build_terms(
     surf: LoopSurface,
     vertices: torch.Tensor,
@@ -173,12 +194,13 @@ def build_terms(
     smooth_rows: dict[str, np.ndarray] | None = None,
     laplacian: dict[str, np.ndarray] | None = None,
     samples: tuple[np.ndarray, np.ndarray] | None = None,
+    width: int | None = None,
 ) -> LinearTerms:
     """Assemble the objective's linear terms for the current foot points."""
     n = len(points)
     dist = foot.distance.numpy()
     rob = robust_weights(dist, weights.robust, weights.robust_scale)
-    index, value = _ell(surf.basis(foot.face, foot.uv))
+    index, value = _ell(surf.basis(foot.face, foot.uv), width)
     terms = []
     if weights.tangent:
         terms.append(
@@ -196,7 +218,7 @@ def build_terms(
         )
     if weights.two_sided and samples is not None and data_tree is not None:
         s_face, s_uv = samples
-        s_index, s_value = _ell(surf.basis(torch.from_numpy(s_face), torch.from_numpy(s_uv)))
+        s_index, s_value = _ell(surf.basis(torch.from_numpy(s_face), torch.from_numpy(s_uv)), width)
         pos = surf(vertices.detach(), torch.from_numpy(s_face), torch.from_numpy(s_uv)).numpy()
         d, nearest = data_tree.query(pos, workers=-1)
         # Robust with the *data* distance scale: where the scan has a hole the nearest point is

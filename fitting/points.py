@@ -33,7 +33,7 @@ import loopdiff
 from loopdiff import LoopSurface
 
 from .lm import solve_lm
-from .objective import FitWeights, build_terms, laplacian_rows, thin_plate_rows
+from .objective import FitWeights, basis_width, build_terms, laplacian_rows, thin_plate_rows
 from .projection import FootPoints, foot_points
 from .scans import bounding_box_diagonal, check_points
 
@@ -149,6 +149,7 @@ def fit_points(
     lap = laplacian_rows(surf) if weights.laplacian else None
     grid = surf.tessellation(2)
     samples = (grid.face, grid.uv)
+    width = basis_width(surf)
     steps = inner_steps or {"lm": 2, "adam": 30, "lbfgs": 20}[method]
     optimizer = _torch_optimizer(method, x, diag, learning_rate, steps)
 
@@ -175,6 +176,7 @@ def fit_points(
                 smooth_rows=smooth,
                 laplacian=lap,
                 samples=samples,
+                width=width,
             )
             if method == "lm":
                 sol = solve_lm(terms, x.detach().numpy(), method=solver)
