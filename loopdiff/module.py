@@ -153,8 +153,8 @@ class LoopSurface(nn.Module):
         Args:
             vertices: ``(V, 3)`` or ``(B, V, 3)`` control points, float32 or float64.
             face: ``(P,)`` integer face ids.
-            uv: ``(P, 2)`` parameters with ``u, v >= 0``, ``u + v <= 1``, same dtype as
-                ``vertices``.
+            uv: ``(P, 2)`` parameters with ``u, v >= 0``, ``u + v <= 1`` (cast to the dtype of
+                ``vertices``; gradients flow back in ``uv``'s own dtype).
         """
         return self.evaluate(vertices, face, uv, order=0, normal=False).position
 
@@ -448,10 +448,9 @@ class LoopSurface(nn.Module):
             raise ParameterError(
                 f"uv must have shape (P, 2) = ({face.shape[0]}, 2), got {tuple(uv.shape)}"
             )
-        if uv.dtype != x.dtype:
-            raise ParameterError(
-                f"uv has dtype {uv.dtype} but vertices have {x.dtype}; pass both in one dtype"
-            )
+        if not uv.dtype.is_floating_point:
+            raise ParameterError(f"uv must be floating point, got {uv.dtype}")
+        uv = uv.to(x.dtype)  # parameters follow the vertices' precision (differentiably)
         if face.device != x.device or uv.device != x.device:
             raise ParameterError(
                 f"face ({face.device}), uv ({uv.device}) and vertices ({x.device}) must be on one "

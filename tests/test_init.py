@@ -83,7 +83,7 @@ def test_sphere_gives_closed_genus_0_mesh_of_the_requested_size():
 def test_torus_gives_genus_1():
     big, small = 1.0, 0.35
     pts = torus_points(30_000, big, small, np.random.default_rng(2))
-    v, f = initial_mesh(pts, 1500)
+    v, f = initial_mesh(pts, 1500, resolution=0.035)  # diagonal / 110
     check_closed_mesh(v, f, euler=0)
     assert abs(len(f) - 1500) <= 0.05 * 1500
     assert torus_distance(v, big, small).max() < 0.02 * 2 * (big + small)
@@ -125,7 +125,7 @@ def test_explicit_resolution_and_closing():
     v, f = initial_mesh(pts, 800, resolution=0.04, closing=0.7, refine=0)
     check_closed_mesh(v, f, euler=2)
     with pytest.raises(ValueError, match="closing"):
-        initial_mesh(pts, 800, closing=0.1)  # too small to bridge the hole
+        initial_mesh(pts, 800, resolution=0.05, closing=0.1)  # too small for the hole
 
 
 def test_thin_closed_object_without_a_cavity():
@@ -248,6 +248,8 @@ def test_mesh_from_user_errors_name_the_problem():
         mesh_from_user(v, np.vstack([f, f[:1]]))
     with pytest.raises(TopologyError):
         mesh_from_user(v, f + len(v))  # out of range
+    with pytest.raises(TopologyError, match="face 1"):
+        mesh_from_user(v, [[0, 1, 2], [0, 1]])  # ragged
     bad = v.copy()
     bad[3, 1] = np.nan
     with pytest.raises(ValueError, match="vertex 3"):

@@ -56,9 +56,17 @@ def test_shape_mismatch_between_face_and_uv():
         SURF(X, FACE, UV[:2])
 
 
-def test_uv_dtype_must_match_vertices():
-    with pytest.raises(ParameterError, match="float32"):
-        SURF(X, FACE, UV.float())
+def test_uv_follows_the_vertex_dtype():
+    assert SURF(X, FACE, UV.float()).dtype == torch.float64
+    assert SURF(X.float(), FACE, UV).dtype == torch.float32
+    uv = UV.float().requires_grad_()
+    SURF(X, FACE, uv).sum().backward()
+    assert uv.grad is not None and uv.grad.dtype == torch.float32
+
+
+def test_integer_uv_is_rejected():
+    with pytest.raises(ParameterError, match="floating"):
+        SURF(X, FACE, torch.zeros((3, 2), dtype=torch.int64))
 
 
 @pytest.mark.parametrize(
