@@ -253,8 +253,9 @@ class LoopSurface(nn.Module):
         )
         return torch.sparse.mm(w_aug, fold_t).coalesce()
 
-    def basis_map(self, face: torch.Tensor, uv: torch.Tensor, derivative: str = "position"
-                  ) -> SparseMatrix:
+    def basis_map(
+        self, face: torch.Tensor, uv: torch.Tensor, derivative: str = "position"
+    ) -> SparseMatrix:
         """:meth:`basis` as a reusable linear map: ``M @ vertices`` (or ``M(vertices)``) for
         ``(V, 3)`` or ``(B, V, 3)``, any float dtype and device, differentiable to any order.
 
