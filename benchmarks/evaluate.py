@@ -129,21 +129,28 @@ def case_fixed_map(v, f, points: int) -> dict:
     t0 = time.perf_counter()
     w = surf.basis_map(torch.from_numpy(face), torch.from_numpy(uv))
     build = time.perf_counter() - t0
-    x = torch.from_numpy(v).requires_grad_()
-    g = torch.randn(points, 3, dtype=torch.float64)
-    times = []
-    for _ in range(4):
-        t0 = time.perf_counter()
-        y = w @ x
-        (y * g).sum().backward()
-        times.append(time.perf_counter() - t0)
-        x.grad = None
     return {
         "build_seconds": build,
-        "forward_backward_seconds": min(times),
+        "forward_backward_seconds": _forward_backward(w, torch.from_numpy(v)),
         "nnz_per_point": w.matrix.nnz / points,
         "peak_rss_mb": _peak_mb(),
     }
+
+
+def _forward_backward(matrix, x0) -> float:
+    """Best of 4 timings of ``y = M @ x`` plus the backward of ``<y, g>`` (the first call also
+    converts ``M`` and ``Mᵀ`` to torch CSR)."""
+    import torch
+
+    x = x0.clone().requires_grad_()
+    g = torch.randn(matrix.shape[0], 3, dtype=torch.float64)
+    times = []
+    for _ in range(4):
+        t0 = time.perf_counter()
+        ((matrix @ x) * g).sum().backward()
+        times.append(time.perf_counter() - t0)
+        x.grad = None
+    return min(times)
 
 
 def case_subdivision(v, f, max_level: int) -> list[dict]:
@@ -168,16 +175,7 @@ def case_subdivision(v, f, max_level: int) -> list[dict]:
         topo = MeshTopology.from_faces(ref.faces, ref.num_vertices)
         # The same fast sparse product (W and Wᵀ in CSR) as loopdiff's own fixed map, so the
         # comparison is of the methods, not of torch's sparse backward.
-        s_t = loopdiff.SparseMatrix(total)
-        x = x0.clone().requires_grad_()
-        g = torch.randn(total.shape[0], 3, dtype=torch.float64)
-        times = []
-        for _ in range(4):
-            t0 = time.perf_counter()
-            y = s_t @ x
-            (y * g).sum().backward()
-            times.append(time.perf_counter() - t0)
-            x.grad = None
+        seconds = _forward_backward(loopdiff.SparseMatrix(total), x0)
         # Accuracy: subdivided vertices vs. the exact limit at the same parameters.
         grid = loopdiff.LoopSurface(f).tessellation(level)
         exact = surf(x0, torch.from_numpy(grid.face), torch.from_numpy(grid.uv)).numpy()
@@ -187,7 +185,7 @@ def case_subdivision(v, f, max_level: int) -> list[dict]:
             {
                 "level": level,
                 "points": int(total.shape[0]),
-                "forward_backward_seconds": min(times),
+                "forward_backward_seconds": seconds,
                 "max_error_over_diag": float(err.max() / diag),
                 "rms_error_over_diag": float(np.sqrt((err**2).mean()) / diag),
             }
