@@ -43,7 +43,8 @@ class FitWeights:
     Attributes:
         tangent: point-to-plane distance.
         point: point-to-point distance (tangential stabilizer).
-        two_sided: surface samples to nearest data points.
+        two_sided: surface samples to nearest data points (against folds, outliers and the
+            surface bridging over gaps; weighted down where the nearest data point is far).
         thin_plate: bending energy of the limit surface.
         laplacian: umbrella smoothness of the control mesh.
         robust: ``"cauchy"`` (default; redescending, so outliers lose their influence),
@@ -52,7 +53,7 @@ class FitWeights:
     """
 
     tangent: float = 1.0
-    point: float = 0.05
+    point: float = 0.001
     two_sided: float = 0.1
     thin_plate: float = 2e-6
     laplacian: float = 0.0

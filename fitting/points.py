@@ -220,6 +220,7 @@ def fit_points(
     dist = all_foot.distance.numpy()
     metrics: dict[str, object] = {
         "rms": float(np.sqrt(np.mean(dist**2)) / diag),
+        "rms_absolute": float(np.sqrt(np.mean(dist**2))),
         "mean": float(dist.mean() / diag),
         "max": float(dist.max() / diag),
         "p95": float(np.percentile(dist, 95) / diag),

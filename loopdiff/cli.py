@@ -1,0 +1,576 @@
+"""Command-line interface: ``loopdiff`` (or ``python -m loopdiff``).
+
+Subcommands: ``info``, ``tessellate``, ``evaluate``, ``fit-points``, ``demo``.  Run
+``loopdiff COMMAND --help`` for each one's options.
+
+Exit status: 0 on success, 2 for bad input (missing or unreadable file, invalid mesh topology,
+bad parameters; the message names the file), 1 for unexpected failures, 130 on Ctrl-C.  Errors
+go to stderr as ``loopdiff: error: <file>: <problem>``.  Every output file is written atomically
+(a temporary file renamed over the target), so an interrupted run never leaves half a file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import numpy as np
+
+__all__ = ["main"]
+
+PROG = "loopdiff"
+MESH_FORMATS = ("obj", "ply", "off", "stl", "glb")
+_NORMAL_FORMATS = ("obj", "ply", "glb")  # formats that store per-vertex normals
+_FIELDS = ("position", "du", "dv", "duu", "duv", "dvv", "normal")
+_SCALARS = ("mean_curvature", "gaussian_curvature")
+
+
+class InputError(Exception):
+    """Bad user input, reported as ``loopdiff: error: <file>: <problem>`` with exit status 2."""
+
+    def __init__(self, file: object, problem: str) -> None:
+        super().__init__(f"{file}: {problem}")
+        self.file = str(file)
+        self.problem = problem
+
+
+class _Output:
+    """Verbosity-aware printing: results to stdout, diagnostics to stderr."""
+
+    def __init__(self, quiet: bool, verbose: bool) -> None:
+        self.quiet = quiet
+        self.verbose = verbose
+
+    def say(self, *args: object) -> None:
+        if not self.quiet:
+            print(*args, flush=True)
+
+    def detail(self, *args: object) -> None:
+        if self.verbose and not self.quiet:
+            print(*args, file=sys.stderr, flush=True)
+
+
+def _problem(file: object, exc: BaseException) -> str:
+    """The message of ``exc`` without a leading ``<file>: `` (loopdiff's readers add one)."""
+    msg = str(exc) or type(exc).__name__
+    for prefix in (f"{file}: ", f"{Path(str(file))}: "):
+        if msg.startswith(prefix):
+            return msg[len(prefix) :]
+    return msg
+
+
+def _existing(path: str, what: str = "file") -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise InputError(path, "no such file")
+    if p.is_dir():
+        raise InputError(path, f"is a directory, expected a {what}")
+    return p
+
+
+# ---------------------------------------------------------------------------------- meshes
+def _load_mesh(path: str, merge: bool, out: _Output) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices, faces)`` of a mesh file; with ``merge`` duplicate positions are merged."""
+    import numpy as np
+
+    from .io import load_mesh
+
+    _existing(path, "mesh file")
+    try:
+        verts, faces = load_mesh(path)
+    except (ValueError, OSError) as exc:
+        raise InputError(path, _problem(path, exc)) from exc
+    except Exception as exc:  # trimesh raises all sorts of things on corrupt files
+        raise InputError(path, f"cannot read mesh: {type(exc).__name__}: {exc}") from exc
+    if merge:
+        import trimesh
+
+        mesh = trimesh.Trimesh(verts, faces, process=False)
+        before = len(mesh.vertices)
+        mesh.merge_vertices(merge_tex=True, merge_norm=True)
+        verts = np.asarray(mesh.vertices, dtype=np.float64)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        out.detail(f"{path}: merged {before} vertices into {len(verts)}")
+    return verts, faces
+
+
+def _surface(path: str, verts: np.ndarray, faces: np.ndarray) -> Any:
+    """``LoopSurface`` of the mesh, or InputError naming the file and the topology problem."""
+    from .module import LoopSurface
+
+    try:
+        return LoopSurface(faces, num_vertices=len(verts))
+    except ValueError as exc:  # TopologyError and friends are ValueErrors
+        raise InputError(path, str(exc)) from exc
+
+
+def _edge_counts(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges ``(E, 2)`` and how many faces use each (works on any mesh)."""
+    import numpy as np
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    e = e[e[:, 0] != e[:, 1]]
+    keys, counts = np.unique(e[:, 0] * max(num_vertices, 1) + e[:, 1], return_counts=True)
+    edges = np.stack([keys // max(num_vertices, 1), keys % max(num_vertices, 1)], axis=1)
+    return edges, counts
+
+
+def _mesh_stats(verts: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
+    """Counts that do not need a valid mesh."""
+    import numpy as np
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n_v = max(len(verts), int(faces.max()) + 1 if faces.size else 0)
+    edges, counts = _edge_counts(faces, n_v)
+    valence = np.bincount(edges.reshape(-1), minlength=n_v)
+    used = np.zeros(n_v, dtype=bool)
+    used[faces.reshape(-1)] = True
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_v, n_v))
+    _, labels = connected_components(graph, directed=False)
+    hist_vals, hist_counts = np.unique(valence[used], return_counts=True)
+    return {
+        "vertices": len(verts),
+        "unused_vertices": int((~used[: len(verts)]).sum()),
+        "faces": len(faces),
+        "edges": len(edges),
+        "components": len(np.unique(labels[used])),
+        "boundary_edges": int((counts == 1).sum()),
+        "non_manifold_edges": int((counts > 2).sum()),
+        "valence_histogram": {int(k): int(c) for k, c in zip(hist_vals, hist_counts, strict=True)},
+        "extraordinary_vertices": int((used & (valence != 6)).sum()),
+    }
+
+
+# ---------------------------------------------------------------------------------- commands
+def cmd_info(args: argparse.Namespace, out: _Output) -> int:
+    verts, faces = _load_mesh(args.mesh, args.merge, out)
+    stats = _mesh_stats(verts, faces)
+    say = out.say
+    say(f"mesh: {args.mesh}" + (" (duplicate vertices merged)" if args.merge else ""))
+    say(f"vertices: {stats['vertices']} ({stats['unused_vertices']} used by no face)")
+    say(f"faces: {stats['faces']}")
+    say(f"edges: {stats['edges']}")
+    say(f"components: {stats['components']}")
+    say("valence histogram:")
+    for k, c in stats["valence_histogram"].items():
+        say(f"  {k:>4}: {c}")
+    say(f"extraordinary vertices (valence != 6): {stats['extraordinary_vertices']}")
+    say(f"boundary edges: {stats['boundary_edges']}")
+    try:
+        surf = _surface(args.mesh, verts, faces)
+    except InputError as exc:
+        say("faces with >= 2 extraordinary vertices (isolated): n/a")
+        say(f"valid: no: {exc.problem}")
+        raise
+    say(
+        f"faces with >= 2 extraordinary vertices (isolated): {int(surf.layout.face_isolated.sum())}"
+    )
+    say("valid: yes (closed, manifold, consistently oriented)")
+    return 0
+
+
+def _mesh_suffix(path: str) -> str:
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in MESH_FORMATS:
+        raise InputError(
+            path, f"unsupported output format {suffix or '(none)'!r}; use one of {MESH_FORMATS}"
+        )
+    return suffix
+
+
+def cmd_tessellate(args: argparse.Namespace, out: _Output) -> int:
+    import torch
+
+    from .io import save_mesh, to_trimesh
+
+    suffix = _mesh_suffix(args.output)
+    if args.level < 0:
+        raise InputError(args.mesh, f"--level must be >= 0, got {args.level}")
+    verts, faces = _load_mesh(args.mesh, args.merge, out)
+    surf = _surface(args.mesh, verts, faces)
+    t0 = time.perf_counter()
+    pts, tris, nrm = surf.tessellate(torch.from_numpy(verts), args.level, return_normals=True)
+    out.detail(f"tessellated in {time.perf_counter() - t0:.3f} s")
+    mesh = to_trimesh(pts, tris, nrm if suffix in _NORMAL_FORMATS else None)
+    path = save_mesh(mesh, args.output)
+    note = "with exact limit normals" if suffix in _NORMAL_FORMATS else "no normals in this format"
+    out.say(f"wrote {path}: {len(pts)} vertices, {len(tris)} faces (level {args.level}, {note})")
+    return 0
+
+
+def _read_params(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(face (P,) int64, uv (P, 2) float64)`` from a CSV/TXT (``face,u,v``) or NPZ file."""
+    import numpy as np
+
+    p = _existing(path, "parameter file")
+    suffix = p.suffix.lower()
+    if suffix == ".npz":
+        try:
+            with np.load(p) as data:
+                if "face" not in data or "uv" not in data:
+                    raise InputError(path, f"needs arrays 'face' and 'uv', has {list(data.keys())}")
+                face_raw, uv = np.asarray(data["face"]), np.asarray(data["uv"], dtype=np.float64)
+        except InputError:
+            raise
+        except Exception as exc:
+            raise InputError(path, f"cannot read NPZ: {exc}") from exc
+        if uv.ndim != 2 or uv.shape[1] != 2 or face_raw.shape != (uv.shape[0],):
+            raise InputError(
+                path, f"need face (P,) and uv (P, 2), got {face_raw.shape} and {uv.shape}"
+            )
+    else:
+        rows: list[list[float]] = []
+        header_seen = False
+        with open(p) as fh:
+            for lineno, line in enumerate(fh, 1):
+                text = line.split("#", 1)[0].strip()
+                if not text:
+                    continue
+                fields = text.replace(",", " ").split()
+                try:
+                    values = [float(x) for x in fields]
+                except ValueError:
+                    if not rows and not header_seen:
+                        header_seen = True
+                        continue  # one header line, e.g. "face,u,v"
+                    raise InputError(path, f"line {lineno}: not a number in {text!r}") from None
+                if len(values) != 3:
+                    raise InputError(
+                        path, f"line {lineno}: expected 3 columns face,u,v, got {len(values)}"
+                    )
+                rows.append(values)
+        if not rows:
+            raise InputError(path, "no parameter rows (expected columns face,u,v)")
+        arr = np.asarray(rows, dtype=np.float64)
+        face_raw, uv = arr[:, 0], arr[:, 1:]
+    face_f = np.asarray(face_raw, dtype=np.float64)
+    if not np.all(np.isfinite(face_f)) or np.any(face_f != np.round(face_f)):
+        i = int(np.flatnonzero(~np.isfinite(face_f) | (face_f != np.round(face_f)))[0])
+        raise InputError(path, f"row {i}: face id {face_raw[i]!r} is not an integer")
+    return face_f.astype(np.int64), uv
+
+
+def _write_evaluation(path: str, face: np.ndarray, uv: np.ndarray, res: Any) -> Path:
+    import numpy as np
+
+    from .io import write_atomic
+
+    arrays: dict[str, np.ndarray] = {"face": face, "uv": uv}
+    for name in _FIELDS:
+        arrays[name] = getattr(res, name).detach().cpu().numpy()
+    for name in _SCALARS:
+        arrays[name] = getattr(res, name).detach().cpu().numpy()
+    if Path(path).suffix.lower() == ".npz":
+
+        def write_npz(tmp: str) -> None:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, allow_pickle=False, **arrays)
+
+        return write_atomic(path, write_npz)
+    header = ["face", "u", "v"]
+    cols = [face[:, None].astype(np.float64), uv]
+    for name in _FIELDS:
+        header += [f"{name}_{c}" for c in "xyz"]
+        cols.append(arrays[name])
+    header += list(_SCALARS)
+    cols += [arrays[name][:, None] for name in _SCALARS]
+    table = np.concatenate(cols, axis=1)
+    fmt = ["%d"] + ["%.17g"] * (table.shape[1] - 1)
+
+    def write_csv(tmp: str) -> None:
+        np.savetxt(tmp, table, fmt=fmt, delimiter=",", header=",".join(header), comments="")
+
+    return write_atomic(path, write_csv)
+
+
+def cmd_evaluate(args: argparse.Namespace, out: _Output) -> int:
+    import torch
+
+    suffix = Path(args.output).suffix.lower()
+    if suffix not in (".csv", ".npz"):
+        raise InputError(args.output, "output must end in .csv or .npz")
+    verts, faces = _load_mesh(args.mesh, args.merge, out)
+    surf = _surface(args.mesh, verts, faces)
+    face, uv = _read_params(args.params)
+    try:
+        res = surf.evaluate(
+            torch.from_numpy(verts), torch.from_numpy(face), torch.from_numpy(uv), order=2
+        )
+    except ValueError as exc:  # ParameterError: face id out of range, uv outside the triangle
+        raise InputError(args.params, str(exc)) from exc
+    path = _write_evaluation(args.output, face, uv, res)
+    out.say(f"wrote {path}: {len(face)} points (position, derivatives, normal, curvature)")
+    return 0
+
+
+def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
+    # Imported by name so that mypy (configured for loopdiff only) does not follow into the
+    # fitting package, which is type-checked on its own.
+    fitting = importlib.import_module("fitting")
+
+    if not args.scans and args.conf is None:
+        raise InputError("fit-points", "give point files (SCAN...) or --conf FILE")
+    for s in args.scans:
+        _existing(s, "point file")
+    source = args.conf or args.scans[0]
+    if args.conf is not None:
+        _existing(args.conf, ".conf file")
+    try:
+        points = fitting.load_scan(args.scans or None, conf=args.conf)
+    except (ValueError, OSError) as exc:
+        raise InputError(source, _problem(source, exc)) from exc
+    out.detail(f"loaded {len(points)} points from {source}")
+    init = None
+    if args.init is not None:
+        verts, faces = _load_mesh(args.init, args.merge, out)
+        _surface(args.init, verts, faces)  # topology errors name the init mesh
+        init = (verts, faces)
+    if args.iterations < 1:
+        raise InputError(source, f"--iterations must be >= 1, got {args.iterations}")
+    try:
+        result = fitting.fit_points(
+            points,
+            init=init,
+            faces=args.faces,
+            method=args.method,
+            iterations=args.iterations,
+            sample=args.sample if args.sample > 0 else None,
+            seed=args.seed,
+            outdir=args.output,
+            progress=not out.quiet,
+        )
+    except ValueError as exc:
+        raise InputError(source, str(exc)) from exc
+    m: dict[str, Any] = dict(result.metrics)
+    diag = float(m["diagonal"])
+    out.say(
+        f"fit ({m['method']}, {m['iterations']} iterations, {m['status']}): "
+        f"RMS {float(m['rms']):.3e} of the diagonal ({float(m['rms_absolute']):.4g} absolute, "
+        f"diagonal {diag:.4g}), max {float(m['max']):.3e}, p95 {float(m['p95']):.3e}"
+    )
+    out.say(
+        f"{m['points']} points ({m['fit_points']} fitted), control mesh "
+        f"{m['control_vertices']} vertices / {m['control_faces']} faces, "
+        f"{float(m['seconds']):.1f} s"
+    )
+    outdir = Path(args.output)
+    written = sorted(p.name for p in outdir.iterdir() if p.is_file() and not p.name.startswith("."))
+    out.say(f"outputs in {outdir}/: {', '.join(written)}")
+    if m["status"] == "interrupted":
+        print(f"{PROG}: interrupted; the best mesh so far is in {outdir}/", file=sys.stderr)
+        return 130
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace, out: _Output) -> int:
+    from . import demo
+
+    argv = ["--out", args.out, "--level", str(args.level)]
+    if out.quiet:
+        argv.append("--quiet")
+    return int(demo.main(argv) or 0)
+
+
+# ---------------------------------------------------------------------------------- parser
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    pass
+
+
+def _global_flags(defaults: bool) -> argparse.ArgumentParser:
+    """``--quiet``/``--verbose``, accepted before and after the subcommand."""
+    p = argparse.ArgumentParser(add_help=False)
+    kw: dict[str, Any] = {} if defaults else {"default": argparse.SUPPRESS}
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="print only errors", **kw)
+    g.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="print details (timings, merges) and tracebacks of unexpected errors",
+        **kw,
+    )
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=(
+            "Exact Loop subdivision limit surfaces: inspect control meshes, tessellate and "
+            "evaluate their limit surfaces, fit them to point clouds."
+        ),
+        epilog=(
+            "exit status: 0 ok, 2 bad input (missing file, invalid mesh, bad parameters), "
+            "1 unexpected failure, 130 interrupted.\n"
+            "Run 'loopdiff COMMAND --help' for the options of a command."
+        ),
+        formatter_class=_Formatter,
+        parents=[_global_flags(defaults=True)],
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    flags = _global_flags(defaults=False)
+    merge_help = (
+        "merge vertices with identical positions before checking (meshes split at texture or "
+        "normal seams, e.g. Spot); by default vertex ids are kept as in the file"
+    )
+
+    p = sub.add_parser(
+        "info",
+        help="describe a control mesh and check that it can be evaluated",
+        description=(
+            "Print vertex/face/component counts, the valence histogram, extraordinary vertices, "
+            "faces with two or more extraordinary vertices, boundary edges and whether the mesh "
+            "is a valid Loop control mesh (closed, manifold, consistently oriented).  Exits 2 "
+            "if it is not; with --quiet only the exit status and the error are printed."
+        ),
+        formatter_class=_Formatter,
+        parents=[flags],
+    )
+    p.add_argument("mesh", metavar="MESH", help="triangle mesh (OBJ, PLY, OFF, STL, GLB, ...)")
+    p.add_argument("--merge", action="store_true", help=merge_help)
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser(
+        "tessellate",
+        help="write the limit surface as a watertight triangle mesh",
+        description=(
+            "Sample the exact limit surface on a level-L grid of every control face (4**L "
+            "triangles per face, seam points shared, so the result is watertight) and write it "
+            "with the exact limit normals where the format stores normals (OBJ, PLY, GLB)."
+        ),
+        formatter_class=_Formatter,
+        parents=[flags],
+    )
+    p.add_argument("mesh", metavar="MESH", help="closed manifold triangle control mesh")
+    p.add_argument("-l", "--level", type=int, default=3, help="tessellation level L (>= 0)")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="OUT",
+        help=f"output mesh; format from the suffix: {', '.join(MESH_FORMATS)}",
+    )
+    p.add_argument("--merge", action="store_true", help=merge_help)
+    p.set_defaults(func=cmd_tessellate)
+
+    p = sub.add_parser(
+        "evaluate",
+        help="evaluate the limit surface at given (face, u, v) parameters",
+        description=(
+            "Evaluate positions, first and second derivatives (du, dv, duu, duv, dvv), unit "
+            "normals and mean and Gaussian curvature at the given parameters.  Parameters: a "
+            "CSV/TXT file with columns face,u,v (comma or whitespace separated, header "
+            "optional, '#' comments) or an NPZ file with arrays 'face' (P,) and 'uv' (P, 2); "
+            "u, v >= 0, u + v <= 1.  Output: CSV (one row per point: face,u,v,position_x,..., "
+            "mean_curvature,gaussian_curvature) or NPZ (one array per quantity)."
+        ),
+        formatter_class=_Formatter,
+        parents=[flags],
+    )
+    p.add_argument("mesh", metavar="MESH", help="closed manifold triangle control mesh")
+    p.add_argument(
+        "-p", "--params", required=True, metavar="FILE", help="parameters (.csv, .txt or .npz)"
+    )
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="results (.csv or .npz)")
+    p.add_argument("--merge", action="store_true", help=merge_help)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser(
+        "fit-points",
+        help="fit a Loop control mesh to point clouds / range scans",
+        description=(
+            "Fit the limit surface of a control mesh to points (fitting.fit_points): exact foot "
+            "points alternate with a solve for the control vertices.  Points come from SCAN "
+            "files (PLY, OBJ, OFF, STL, XYZ/TXT/CSV/PTS; concatenated as they are) or from the "
+            "registered scans of a Stanford .conf file.  Writes control.obj, control.ply, "
+            "limit.ply, metrics.json, a checkpoint and pictures to OUTDIR; Ctrl-C stops with "
+            "the best mesh so far on disk."
+        ),
+        formatter_class=_Formatter,
+        parents=[flags],
+    )
+    p.add_argument("scans", nargs="*", metavar="SCAN", help="point files")
+    p.add_argument("--conf", metavar="FILE", help="Stanford .conf file (instead of SCAN files)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--init", metavar="MESH", help="initial control mesh (default: built)")
+    g.add_argument(
+        "--faces", type=int, default=2000, help="face count of the automatically built mesh"
+    )
+    p.add_argument("--merge", action="store_true", help="merge duplicate vertices of --init")
+    p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm", help="solver")
+    p.add_argument("--iterations", type=int, default=15, help="outer iterations at most")
+    p.add_argument(
+        "--sample", type=int, default=100_000, help="fit on this many random points (0: all)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    p.set_defaults(func=cmd_fit_points)
+
+    p = sub.add_parser(
+        "demo",
+        help="run the demo (meshes, checks and pictures)",
+        description="Run loopdiff.demo: evaluate a demo surface and write meshes and pictures.",
+        formatter_class=_Formatter,
+        parents=[flags],
+    )
+    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder")
+    p.add_argument("--level", type=int, default=4, help="tessellation level")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def _error(file: str | None, problem: str) -> None:
+    where = f"{file}: " if file else ""
+    print(f"{PROG}: error: {where}{problem}", file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (never raises SystemExit)."""
+    try:
+        try:
+            args = build_parser().parse_args(list(argv) if argv is not None else None)
+        except SystemExit as exc:  # --help, --version, usage errors (argparse prints them)
+            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+        out = _Output(quiet=args.quiet, verbose=args.verbose)
+        func: Callable[[argparse.Namespace, _Output], int] = args.func
+        try:
+            return func(args, out)
+        except InputError as exc:
+            _error(exc.file, exc.problem)
+            if out.verbose:
+                traceback.print_exc()
+            return 2
+        except SystemExit as exc:  # e.g. the demo's own argument checks
+            if isinstance(exc.code, int) or exc.code is None:
+                return exc.code or 0
+            _error(None, str(exc.code))
+            return 2
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:
+            _error(None, f"unexpected {type(exc).__name__}: {exc}")
+            if out.verbose:
+                traceback.print_exc()
+            else:
+                print(f"{PROG}: run with --verbose for the traceback", file=sys.stderr)
+            return 1
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except BrokenPipeError:  # e.g. `loopdiff info mesh.obj | head`
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
