@@ -45,6 +45,7 @@ class FitWeights:
         point: point-to-point distance (tangential stabilizer).
         two_sided: surface samples to nearest data points (against folds, outliers and the
             surface bridging over gaps; weighted down where the nearest data point is far).
+            Off by default: on the Stanford bunny scan 0.1 cost 13% RMS (1.07e-3 vs 9.5e-4).
         thin_plate: bending energy of the limit surface.
         laplacian: umbrella smoothness of the control mesh.
         robust: ``"cauchy"`` (default; redescending, so outliers lose their influence),
@@ -54,7 +55,7 @@ class FitWeights:
 
     tangent: float = 1.0
     point: float = 0.001
-    two_sided: float = 0.1
+    two_sided: float = 0.0
     thin_plate: float = 2e-6
     laplacian: float = 0.0
     robust: str | None = "cauchy"

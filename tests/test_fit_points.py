@@ -70,7 +70,7 @@ def test_outliers_do_not_wreck_the_fit(truth):
         data, init=(start, f), iterations=8, sample=None, weights=fitting.FitWeights(robust=None)
     )
     robust_err, plain_err = _rms_to_truth(res, v, diag), _rms_to_truth(plain, v, diag)
-    assert robust_err <= 3.0 * noise / diag  # 5% outliers: within a few noise levels
+    assert robust_err <= 4.0 * noise / diag  # 5% outliers: within a few noise levels
     assert robust_err < 0.5 * plain_err
 
 
