@@ -201,12 +201,14 @@ class LoopSurface(nn.Module):
         face: torch.Tensor,
         uv: torch.Tensor,
         derivative: str = "position",
-        dtype: torch.dtype = torch.float64,
+        dtype: torch.dtype | None = None,
     ) -> torch.Tensor:
         """The linear map ``W`` ``(P, V)`` with ``W @ vertices == surf(vertices, face, uv)``.
 
         Args:
-            face, uv: as in :meth:`forward` (``uv`` of any float dtype; ``W`` gets ``dtype``).
+            face, uv: as in :meth:`forward`.
+            dtype: dtype of ``W`` (default: ``uv``'s dtype, so ``W @ vertices`` works when both
+                come in one precision).
             derivative: ``"position"`` (default) or one of ``"du", "dv", "duu", "duv", "dvv"``
                 for the map of that derivative.
 
@@ -220,6 +222,7 @@ class LoopSurface(nn.Module):
         if not uv_t.is_floating_point():
             raise ParameterError(f"uv must be floating point, got {uv_t.dtype}")
         dev = uv_t.device
+        dtype = uv_t.dtype if dtype is None else dtype
         probe = torch.empty((1, self.num_vertices, 3), dtype=dtype, device=dev)
         face_t, uv_t = self._check_params(face, uv_t.to(dtype), probe)
         row = _FIELDS.index(derivative)
@@ -262,7 +265,7 @@ class LoopSurface(nn.Module):
         Build it once when the parameters are fixed (e.g. foot points inside a fit); it keeps
         ``W`` and ``Wᵀ`` in CSR form, so forward and backward are each one sparse product.
         """
-        w = self.basis(face, uv, derivative=derivative).cpu()
+        w = self.basis(face, uv, derivative=derivative, dtype=torch.float64).cpu()
         idx = w.indices().numpy()
         return SparseMatrix(sp.csr_matrix((w.values().numpy(), (idx[0], idx[1])), shape=w.shape))
 

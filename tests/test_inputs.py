@@ -109,3 +109,11 @@ def test_basis_rejects_unknown_derivative():
 def test_topology_errors_are_value_errors():
     with pytest.raises(ValueError, match="degenerate"):
         loopdiff.LoopSurface([[0, 1, 1]])
+
+
+def test_basis_follows_the_parameters_dtype():
+    w32 = SURF.basis(FACE, UV.float())
+    assert w32.dtype == torch.float32
+    assert torch.allclose(w32 @ X.float(), SURF(X.float(), FACE, UV.float()), atol=1e-6)
+    assert SURF.basis(FACE, UV).dtype == torch.float64
+    assert SURF.basis(FACE, UV.float(), dtype=torch.float64).dtype == torch.float64
