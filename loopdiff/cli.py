@@ -511,9 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--merge", action="store_true", help="merge duplicate vertices of --init")
     p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm", help="solver")
-    p.add_argument("--iterations", type=int, default=15, help="outer iterations at most")
+    p.add_argument("--iterations", type=int, default=10, help="outer iterations at most")
     p.add_argument(
-        "--sample", type=int, default=100_000, help="fit on this many random points (0: all)"
+        "--sample", type=int, default=30_000, help="fit on this many random points (0: all)"
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
