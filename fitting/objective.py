@@ -30,6 +30,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from loopdiff import LoopSurface
+from loopdiff.tessellate import face_centroids
 
 from .projection import FootPoints
 
@@ -133,14 +134,7 @@ def thin_plate_rows(surf: LoopSurface, level: int = 1) -> dict[str, np.ndarray]:
 
     Returns the ELL term of ``(x_uu, √2 x_uv, x_vv)`` stacked (3 rows per quadrature point).
     """
-    den = 1 << level
-    pts = []
-    for i in range(den):
-        for j in range(den - i):
-            pts.append(((i + 1 / 3) / den, (j + 1 / 3) / den))
-            if i + j + 1 < den:
-                pts.append(((i + 2 / 3) / den, (j + 2 / 3) / den))
-    local = np.array(pts)
+    local = face_centroids(level)
     face = np.repeat(np.arange(surf.num_faces), len(local))
     uv = np.tile(local, (surf.num_faces, 1))
     f_t, uv_t = torch.from_numpy(face), torch.from_numpy(uv)

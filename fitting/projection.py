@@ -22,6 +22,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from loopdiff import LoopSurface
+from loopdiff.tessellate import face_centroids
 
 __all__ = ["FootPoints", "foot_points"]
 
@@ -130,26 +131,11 @@ def foot_points(
 
 def _seed_parameters(surf: LoopSurface, level: int) -> tuple[np.ndarray, np.ndarray]:
     """``(face, uv)`` of the centroid of every triangle of the ``level`` tessellation."""
-    grid = surf.tessellation(level)
-    per_face = 4**level
-    tri_face = np.repeat(np.arange(surf.num_faces), per_face)
-    # Sample points of a triangle may come from another face (shared seams): recompute the
-    # parameters of the three corners in the triangle's own face from the local grid.
-    den = 1 << level
-    ii, jj = np.meshgrid(np.arange(den + 1), np.arange(den + 1), indexing="ij")
-    keep = ii + jj <= den
-    local = np.stack([ii[keep], jj[keep]], 1) / den
-    tris = []
-    index = -np.ones((den + 1, den + 1), dtype=np.int64)
-    index[ii[keep], jj[keep]] = np.arange(int(keep.sum()))
-    for i in range(den):
-        for j in range(den - i):
-            tris.append((index[i, j], index[i + 1, j], index[i, j + 1]))
-            if i + j + 1 < den:
-                tris.append((index[i + 1, j], index[i + 1, j + 1], index[i, j + 1]))
-    centroid = local[np.array(tris)].mean(axis=1)  # (4**level, 2), same order as the grid
-    del grid
-    return tri_face, np.tile(centroid, (surf.num_faces, 1))
+    centroid = face_centroids(level)
+    return (
+        np.repeat(np.arange(surf.num_faces), len(centroid)),
+        np.tile(centroid, (surf.num_faces, 1)),
+    )
 
 
 def _evaluate_chunked(surf, x, face, uv, chunk, order, full=False):

@@ -31,7 +31,7 @@ import torch
 from . import boxspline
 from .eigen import eigenstructure, patch_tables
 
-__all__ = ["GroupTables", "group_tables", "leaf_weights", "monomials"]
+__all__ = ["GroupTables", "group_tables", "inverse_permutation", "leaf_weights", "monomials"]
 
 #: Exponent standing in for m = ∞ at the extraordinary vertex itself.
 _M_INFINITY = 1.0e6
@@ -248,13 +248,14 @@ def _irregular_weights(
         parts.append(wd)
         if want_normal:
             sparts.append(sd)
-    inv = _inverse_permutation(torch.cat(sels))
+    inv = inverse_permutation(torch.cat(sels))
     w = torch.cat(parts).index_select(0, inv)
     s_out = torch.cat(sparts).index_select(0, inv) if want_normal else w[:, :0]
     return w, s_out
 
 
-def _inverse_permutation(perm: torch.Tensor) -> torch.Tensor:
+def inverse_permutation(perm: torch.Tensor) -> torch.Tensor:
+    """``inv`` with ``inv[perm[i]] = i``: puts results computed in ``perm`` order back."""
     inv = torch.empty_like(perm)
     inv[perm] = torch.arange(perm.numel(), device=perm.device)
     return inv

@@ -19,8 +19,9 @@ from torch import nn
 
 from . import rules
 from .errors import ParameterError
-from .evaluate import GroupTables, group_tables, leaf_weights
+from .evaluate import GroupTables, group_tables, inverse_permutation, leaf_weights
 from .patches import PatchLayout
+from .refine import ring_masks
 from .sparse import SparseMatrix, apply_sparse
 from .tessellate import TessellationGrid, tessellation_grid
 from .topology import MeshTopology
@@ -404,9 +405,7 @@ class LoopSurface(nn.Module):
         if not parts:
             empty = x.new_zeros((b, 0, len(rows), 3))
             return empty, x.new_zeros((b, 0, 2, 3))
-        perm = torch.cat(sels)
-        inv = torch.empty_like(perm)
-        inv[perm] = torch.arange(perm.numel(), device=perm.device)
+        inv = inverse_permutation(torch.cat(sels))
 
         def unfold(t: torch.Tensor) -> torch.Tensor:
             t = t.index_select(0, inv)  # (P, D, 3B)
@@ -533,20 +532,6 @@ def _chain_rule(w: torch.Tensor, a: torch.Tensor, rows: list[int]) -> torch.Tens
 
 def _limit_matrix(topo: MeshTopology) -> sp.csr_matrix:
     """``(V, V)`` limit-position masks; identity rows for vertices used by no face."""
-    rows, cols, vals = [], [], []
-    for n in np.unique(topo.valence):
-        vs = np.flatnonzero(topo.valence == n)
-        if n == 0:
-            rows.append(vs)
-            cols.append(vs)
-            vals.append(np.ones(vs.size))
-            continue
-        centre, chi = rules.limit_weights(int(n))
-        ring = topo.ring[topo.ring_offsets[vs][:, None] + np.arange(n)[None, :]]
-        rows += [vs, np.repeat(vs, n)]
-        cols += [vs, ring.reshape(-1)]
-        vals += [np.full(vs.size, centre), np.full(vs.size * n, chi)]
+    rows, cols, vals = ring_masks(topo, np.ones(topo.num_vertices, dtype=bool), rules.limit_weights)
     n_v = topo.num_vertices
-    return sp.csr_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_v, n_v)
-    )
+    return sp.csr_matrix((vals, (rows, cols)), shape=(n_v, n_v))

@@ -21,6 +21,7 @@ so refined face ``4 f + j`` is sub-face ``j`` of face ``f``.  The rules come fro
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,7 @@ import scipy.sparse as sp
 from . import rules
 from .topology import MeshTopology
 
-__all__ = ["SUBFACE_MAPS", "Refinement", "refine"]
+__all__ = ["SUBFACE_MAPS", "Refinement", "refine", "ring_masks"]
 
 #: Affine maps from a parent face's (u, v) to sub-face j's local (s, t): ``st = M @ uv + c``.
 SUBFACE_MAPS: tuple[
@@ -64,6 +65,30 @@ class Refinement:
         return int(self.matrix.shape[0])
 
 
+def ring_masks(
+    topo: MeshTopology, select: np.ndarray, weights: Callable[[int], tuple[float, float]]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """COO entries of masks ``centre · p + neighbour · Σ ring`` for the vertices ``select``.
+
+    ``weights(n)`` gives ``(centre, neighbour)`` for valence ``n`` (e.g. Loop's even rule or
+    its limit mask); vertices used by no face get an identity row.
+
+    Returns:
+        ``(rows, cols, vals)`` over vertex ids.
+    """
+    rows = [np.flatnonzero(topo.valence == 0)]
+    cols = [rows[0]]
+    vals = [np.ones(rows[0].size)]
+    for n in np.unique(topo.valence[select & (topo.valence > 0)]):
+        vs = np.flatnonzero(select & (topo.valence == n))
+        centre, nbr = weights(int(n))
+        ring = topo.ring[topo.ring_offsets[vs][:, None] + np.arange(n)[None, :]]
+        rows += [vs, np.repeat(vs, n)]
+        cols += [vs, ring.reshape(-1)]
+        vals += [np.full(vs.size, centre), np.full(vs.size * n, nbr)]
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
+
 def refine(topo: MeshTopology) -> Refinement:
     """Refine ``topo`` once with Loop's rules (interior rules only)."""
     f = topo.faces
@@ -85,21 +110,14 @@ def refine(topo: MeshTopology) -> Refinement:
     cols: list[np.ndarray] = []
     vals: list[np.ndarray] = []
 
-    # Even vertices: (1 - n beta) p + beta * sum of the ring, for interior vertices.
+    # Even vertices: (1 - n beta) p + beta * sum of the ring, for interior vertices; vertices
+    # used by no face are carried along unchanged.
     interior_v = (topo.valence > 0) & ~topo.boundary_vertex
-    for n in np.unique(topo.valence[interior_v]):
-        vs = np.flatnonzero(interior_v & (topo.valence == n))
-        centre, nbr = rules.even_weights(int(n))
-        ring = topo.ring[topo.ring_offsets[vs][:, None] + np.arange(n)[None, :]]
-        rows += [vs, np.repeat(vs, n)]
-        cols += [vs, ring.reshape(-1)]
-        vals += [np.full(vs.size, centre), np.full(vs.size * n, nbr)]
-
-    # Vertices used by no face are carried along unchanged.
     unused = np.flatnonzero(topo.valence == 0)
-    rows.append(unused)
-    cols.append(unused)
-    vals.append(np.ones(unused.size))
+    r, c, w = ring_masks(topo, interior_v, rules.even_weights)
+    rows.append(r)
+    cols.append(c)
+    vals.append(w)
 
     # Odd vertices: 3/8 on the edge's endpoints, 1/8 on the two opposite vertices.
     h = np.flatnonzero(topo.twin >= 0)

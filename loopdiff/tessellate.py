@@ -14,7 +14,7 @@ import numpy as np
 
 from .topology import MeshTopology
 
-__all__ = ["TessellationGrid", "tessellation_grid"]
+__all__ = ["TessellationGrid", "face_centroids", "local_grid", "tessellation_grid"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +35,33 @@ class TessellationGrid:
     vertex_point: np.ndarray
 
 
+def local_grid(level: int) -> tuple[np.ndarray, np.ndarray]:
+    """The sample grid of one face: ``(ij, triangles)``.
+
+    ``ij`` ``(n, 2)`` are the integer points ``(i, j)``, ``i + j <= 2**level`` (``uv = ij /
+    2**level``, ``i`` along u), ``triangles`` ``(4**level, 3)`` index them counter-clockwise,
+    upward triangle ``(i, j), (i+1, j), (i, j+1)`` then downward one per grid cell.
+    """
+    den = 1 << level
+    ii, jj = np.meshgrid(np.arange(den + 1), np.arange(den + 1), indexing="ij")
+    keep = ii + jj <= den
+    index = -np.ones((den + 1, den + 1), dtype=np.int64)
+    index[ii[keep], jj[keep]] = np.arange(int(keep.sum()))
+    tris = []
+    for i in range(den):
+        for j in range(den - i):
+            tris.append((index[i, j], index[i + 1, j], index[i, j + 1]))
+            if i + j + 1 < den:
+                tris.append((index[i + 1, j], index[i + 1, j + 1], index[i, j + 1]))
+    return np.stack([ii[keep], jj[keep]], axis=1), np.array(tris, dtype=np.int64)
+
+
+def face_centroids(level: int) -> np.ndarray:
+    """``(4**level, 2)`` parameters of the centroids of :func:`local_grid`'s triangles."""
+    ij, tris = local_grid(level)
+    return ij[tris].mean(axis=1) / (1 << level)
+
+
 def tessellation_grid(topo: MeshTopology, level: int) -> TessellationGrid:
     """Sample points and triangles of the ``level`` tessellation (``level >= 0``)."""
     if level < 0:
@@ -42,10 +69,8 @@ def tessellation_grid(topo: MeshTopology, level: int) -> TessellationGrid:
     den = 1 << level
     faces = topo.faces
     nf, nv, ne = topo.num_faces, topo.num_vertices, topo.num_edges
-    # Local grid of one face: (i, j) with i + j <= den, i along u (c0 -> c1), j along v.
-    ii, jj = np.meshgrid(np.arange(den + 1), np.arange(den + 1), indexing="ij")
-    keep = ii + jj <= den
-    ii, jj = ii[keep], jj[keep]
+    ij, tris_arr = local_grid(level)
+    ii, jj = ij[:, 0], ij[:, 1]
     n_local = ii.size
     interior = (ii > 0) & (jj > 0) & (ii + jj < den)
     n_int = int(interior.sum())
@@ -85,18 +110,6 @@ def tessellation_grid(topo: MeshTopology, level: int) -> TessellationGrid:
     face = rep_face[used]
     uv = np.stack([ii[rep_local[used]], jj[rep_local[used]]], axis=1) / den
 
-    # Triangles of the local grid.
-    local_index = -np.ones((den + 1, den + 1), dtype=np.int64)
-    local_index[ii, jj] = np.arange(n_local)
-    tris = []
-    for i in range(den):
-        for j in range(den - i):
-            tris.append((local_index[i, j], local_index[i + 1, j], local_index[i, j + 1]))
-            if i + j + 1 < den:
-                tris.append(
-                    (local_index[i + 1, j], local_index[i + 1, j + 1], local_index[i, j + 1])
-                )
-    tris_arr = np.array(tris, dtype=np.int64)
     triangles = remap[ids[:, tris_arr]].reshape(-1, 3)
     vertex_point = np.full(nv, -1, dtype=np.int64)
     vertex_point[used[:nv]] = remap[:nv][used[:nv]]
