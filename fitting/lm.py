@@ -129,9 +129,12 @@ def solve_lm(
         _scaled_residual, solver, y0, args=args, max_steps=max_steps, throw=False
     )
     x = np.asarray(sol.value) * scale[:, None]
-    r = np.asarray(_scaled_residual(sol.value, args))
+    # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s).
+    import torch
+
+    loss = float(terms.torch_loss(torch.from_numpy(x)))
     return LMResult(
-        vertices=x, result=str(sol.result), steps=int(sol.stats["num_steps"]), loss=float(r @ r)
+        vertices=x, result=str(sol.result), steps=int(sol.stats["num_steps"]), loss=loss
     )
 
 

@@ -40,6 +40,10 @@ from .scans import bounding_box_diagonal, check_points
 __all__ = ["FitResult", "fit_points"]
 
 METHODS = ("lm", "adam", "lbfgs")
+#: Foot-point stopping step (parameter units).  Distances are stationary at the foot point, so
+#: a parameter error of 1e-7 changes them by ~1e-14 of a face's size; on the bunny scan the
+#: final metrics took 4.4 s instead of 6.0 s with 1e-9, with the same RMS to 13 digits.
+_FOOT_TOLERANCE = 1e-7
 
 
 @dataclass
@@ -73,7 +77,7 @@ def fit_points(
     faces: int = 2000,
     *,
     method: str = "lm",
-    iterations: int = 10,
+    iterations: int = 8,
     weights: FitWeights | None = None,
     sample: int | None = 30_000,
     seed: int = 0,
@@ -128,15 +132,17 @@ def fit_points(
         ck = np.load(resume)
         v0, f0 = ck["vertices"], ck["faces"]
         history = json.loads(str(ck["history"]))
-        start_iter = len(history)
+        start_iter = int(history[-1]["iteration"]) if history else 0
     elif init is not None:
         from .init import mesh_from_user
 
         v0, f0 = mesh_from_user(*init)
-    else:
+    t_init = time.perf_counter()
+    if resume is None and init is None:
         from .init import initial_mesh
 
         v0, f0 = initial_mesh(pts, faces=faces, seed=seed)
+    init_seconds = time.perf_counter() - t_init
     surf = LoopSurface(f0)
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
     subset = (
@@ -155,17 +161,45 @@ def fit_points(
     optimizer = _torch_optimizer(method, x, diag, learning_rate, steps)
 
     t0 = time.perf_counter() - (history[-1]["seconds"] if history else 0.0)
+    t_x = history[-1]["seconds"] if history else 0.0  # when the current x was produced
     status = "iterations"
     foot: FootPoints | None = None
     best = (np.inf, x.detach().numpy().copy())
+    loss = float("nan")
     bar = _progress(iterations - start_iter, progress)
+    it = start_iter
     try:
-        for it in range(start_iter, iterations):
-            foot = foot_points(surf, x, sub_t, previous=foot)
+        while True:
+            # Measure the current control mesh; its foot points also drive the next solve.
+            foot = foot_points(surf, x, sub_t, previous=foot, tolerance=_FOOT_TOLERANCE)
             d = foot.distance.numpy()
             rms = float(np.sqrt(np.mean(d**2)) / diag)
             if rms < best[0]:
                 best = (rms, x.detach().numpy().copy())
+            if it > start_iter or not history:
+                # One entry per control mesh: after `iteration` solves, produced at `seconds`.
+                history.append(
+                    {
+                        "iteration": it,
+                        "seconds": t_x,
+                        "loss": loss,
+                        "rms": rms,
+                        "max": float(d.max() / diag),
+                    }
+                )
+                if bar is not None and it > 0:
+                    bar.set_postfix(rms=f"{rms:.2e}")
+                    bar.update(1)
+                if outdir is not None:
+                    _checkpoint(Path(outdir), best[1], f0, history)
+            if it >= iterations:
+                break
+            if len(history) >= 2 and history[-2]["rms"] - rms < tolerance * history[-2]["rms"]:
+                status = "converged"
+                break
+            if time_limit is not None and time.perf_counter() - t0 > time_limit:
+                status = "time"
+                break
             terms = build_terms(
                 surf,
                 x,
@@ -185,39 +219,18 @@ def fit_points(
                 loss = sol.loss
             else:
                 x, loss = _torch_steps(optimizer, x, terms, steps)
-            history.append(
-                {
-                    "iteration": it,
-                    "seconds": time.perf_counter() - t0,
-                    "loss": loss,
-                    "rms": rms,
-                    "max": float(d.max() / diag),
-                }
-            )
-            if bar is not None:
-                bar.set_postfix(rms=f"{rms:.2e}")
-                bar.update(1)
-            if outdir is not None:
-                _checkpoint(Path(outdir), x.detach().numpy(), f0, history)
-            if len(history) >= 2 and history[-2]["rms"] - rms < tolerance * history[-2]["rms"]:
-                status = "converged"
-                break
-            if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                status = "time"
-                break
+            it += 1
+            t_x = time.perf_counter() - t0
     except KeyboardInterrupt:
         status = "interrupted"
     finally:
         if bar is not None:
             bar.close()
 
-    # The last solve has no foot points of its own yet: measure it, keep the best mesh.
-    final_foot = foot_points(surf, x, sub_t, previous=foot)
-    rms_last = float(np.sqrt(np.mean(final_foot.distance.numpy() ** 2)) / diag)
-    if rms_last <= best[0] or (status == "interrupted" and not np.isfinite(best[0])):
-        best = (rms_last, x.detach().numpy().copy())
     x_best = best[1]
-    all_foot = foot_points(surf, torch.from_numpy(x_best), torch.from_numpy(pts))
+    all_foot = foot_points(
+        surf, torch.from_numpy(x_best), torch.from_numpy(pts), tolerance=_FOOT_TOLERANCE
+    )
     dist = all_foot.distance.numpy()
     metrics: dict[str, object] = {
         "rms": float(np.sqrt(np.mean(dist**2)) / diag),
@@ -232,7 +245,8 @@ def fit_points(
         "control_vertices": len(x_best),
         "control_faces": len(f0),
         "seconds": time.perf_counter() - t0,
-        "iterations": len(history),
+        "iterations": int(history[-1]["iteration"]) if history else 0,
+        "init_seconds": init_seconds,
         "status": status,
         "method": method,
     }

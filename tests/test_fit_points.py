@@ -88,7 +88,9 @@ def test_outputs_are_written(truth, tmp_path):
     ):
         assert (tmp_path / name).stat().st_size > 0, name
     data = json.loads((tmp_path / "metrics.json").read_text())
-    assert len(data["history"]) == 2 and data["metrics"]["points"] == len(pts)
+    # One entry per control mesh: the initial one and one after each of the two solves.
+    assert [h["iteration"] for h in data["history"]] == [0, 1, 2]
+    assert data["metrics"]["points"] == len(pts)
     limit = trimesh.load(tmp_path / "limit.ply", process=False)
     assert limit.is_watertight
 
@@ -110,7 +112,7 @@ def test_interrupt_keeps_the_best_mesh_and_resume_continues(truth, tmp_path, mon
     assert res.metrics["status"] == "interrupted"
     assert len(res.history) == 2
     saved = np.load(tmp_path / "checkpoint.npz")
-    assert saved["vertices"].shape == start.shape
+    assert np.array_equal(saved["vertices"], res.vertices)
     resumed = fitting.fit_points(pts, iterations=5, sample=None, resume=tmp_path / "checkpoint.npz")
     assert len(resumed.history) > 2
     assert resumed.metrics["rms"] <= res.metrics["rms"] * 1.001

@@ -1,0 +1,291 @@
+"""Fitting benchmark: ``fitting.fit_points`` on the merged Stanford bunny scan.
+
+Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-accuracy plot
+``benchmarks/results/fit_points_time_to_accuracy.png``.  Each case runs in a fresh subprocess
+(so its peak resident memory can be read from ``getrusage`` and no JIT cache carries over).
+
+1. **Protocol** (the issue's acceptance run): 362,272 points, a 2,000-face control mesh built from
+   the points, ``fit_points`` with its defaults; wall time of initial mesh + fit + final metrics,
+   RMS point-to-limit-surface distance on all points and on every 10th point (the protocol of
+   ``shared/data/README.md``), relative to the 0.2502 m diagonal of ``stanford-bunny.obj``.
+2. **Methods**: the same initial mesh (built once, outside the timings) fitted with ``lm``
+   (optimistix Gauss–Newton), ``adam`` and ``lbfgs``; RMS against wall time per control mesh,
+   and the time each reaches Adam's final RMS — the ratio is the issue's "≥ 5× sooner".
+3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
+   (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
+   counts, scored on the same points (exact point-to-triangle distances).
+
+Without ``shared/data`` the same runs use a synthetic scan (``fitting.synthetic``) instead.
+
+Usage: ``python benchmarks/fit_points.py [--quick]`` (``--quick``: fewer points, shorter runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+DATA = HERE.parents[1] / "shared" / "data"
+CONF = DATA / "bunny-scans" / "bun.conf"
+REFERENCE = DATA / "meshes" / "stanford-bunny.obj"
+
+
+# ------------------------------------------------------------------------------------ data
+def _scan(quick: bool) -> tuple[np.ndarray, float, str]:
+    """``(points, reference diagonal, name)``."""
+    if CONF.exists():
+        import trimesh
+
+        from fitting import load_scan
+
+        pts = load_scan(conf=CONF)
+        diag = 0.2502
+        if REFERENCE.exists():
+            ref = trimesh.load(REFERENCE, process=False)
+            diag = float(np.linalg.norm(ref.bounds[1] - ref.bounds[0]))
+        if quick:
+            pts = pts[:: max(1, len(pts) // 60_000)]
+        return pts, diag, "stanford bunny scan"
+    from fitting.synthetic import synthetic_scan
+
+    scan = synthetic_scan(40_000 if quick else 300_000, seed=1)
+    return scan.points, scan.diagonal, "synthetic torus scan"
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process (all threads): a load-independent cost."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _rms(distance: np.ndarray, diag: float) -> dict[str, float]:
+    return {
+        "rms_all": float(np.sqrt(np.mean(distance**2)) / diag),
+        "rms_every_10th": float(np.sqrt(np.mean(distance[::10] ** 2)) / diag),
+    }
+
+
+# ----------------------------------------------------------------------------------- cases
+def case_protocol(spec: dict) -> dict:
+    import fitting
+
+    pts, diag, _ = _scan(spec["quick"])
+    t0, c0 = time.perf_counter(), _cpu_seconds()
+    res = fitting.fit_points(pts, faces=spec["faces"])
+    wall, cpu = time.perf_counter() - t0, _cpu_seconds() - c0
+    assert res.distances is not None
+    return {
+        "faces": len(res.faces),
+        "wall_seconds": wall,
+        "cpu_seconds": cpu,
+        "load_average": os.getloadavg()[0],
+        "init_seconds": res.metrics["init_seconds"],
+        "iterations": res.metrics["iterations"],
+        "status": res.metrics["status"],
+        **_rms(res.distances, diag),
+        "peak_mb": _peak_mb(),
+    }
+
+
+def case_method(spec: dict) -> dict:
+    import fitting
+
+    pts, diag, _ = _scan(spec["quick"])
+    init = np.load(spec["init"])
+    t0 = time.perf_counter()
+    res = fitting.fit_points(
+        pts,
+        init=(init["vertices"], init["faces"]),
+        method=spec["method"],
+        iterations=spec["iterations"],
+        tolerance=spec["tolerance"],
+        time_limit=spec["time_limit"],
+    )
+    wall = time.perf_counter() - t0
+    assert res.distances is not None
+    data_diag = float(res.metrics["diagonal"])
+    # History RMS is relative to the data's own bounding box; report it against the reference.
+    curve = [
+        {"seconds": h["seconds"], "rms": h["rms"] * data_diag / diag, "iteration": h["iteration"]}
+        for h in res.history
+    ]
+    return {
+        "method": spec["method"],
+        "wall_seconds": wall,
+        "iterations": res.metrics["iterations"],
+        "status": res.metrics["status"],
+        "curve": curve,
+        **_rms(res.distances, diag),
+        "peak_mb": _peak_mb(),
+    }
+
+
+def case_decimation(spec: dict) -> dict | None:
+    if not REFERENCE.exists():
+        return None
+    import fast_simplification
+    import trimesh
+
+    pts, diag, _ = _scan(spec["quick"])
+    ref = trimesh.load(REFERENCE, process=False)
+    v, f = np.asarray(ref.vertices), np.asarray(ref.faces)
+    out = {}
+    for n in spec["counts"]:
+        vd, fd = fast_simplification.simplify(v, f, target_reduction=1.0 - n / len(f))
+        mesh = trimesh.Trimesh(vd, fd, process=False)
+        sub = pts[::10]
+        _, dist, _ = trimesh.proximity.closest_point(mesh, sub)
+        out[str(n)] = {"faces": len(fd), "rms_every_10th": float(np.sqrt(np.mean(dist**2)) / diag)}
+    return out
+
+
+CASES = {"protocol": case_protocol, "method": case_method, "decimation": case_decimation}
+
+
+def _run_case(kind: str, spec: dict) -> object:
+    """Run one case in a fresh interpreter; its JSON result is the last line of stdout."""
+    cmd = [sys.executable, __file__, "--child", json.dumps({"kind": kind, **spec})]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        print(proc.stderr[-3000:], file=sys.stderr)
+        raise RuntimeError(f"case {kind} {spec} failed")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _time_to(curve: list[dict], target: float) -> float | None:
+    """First time a method's control mesh had RMS at or below ``target``."""
+    return next((c["seconds"] for c in curve if c["rms"] <= target * (1 + 1e-9)), None)
+
+
+def _plot(methods: dict[str, dict], path: Path, adam_final: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for name, r in methods.items():
+        c = r["curve"]
+        ax.semilogy([p["seconds"] for p in c], [p["rms"] for p in c], "o-", ms=3, label=name)
+    ax.axhline(adam_final, color="grey", ls=":", label="Adam's final RMS")
+    ax.set_xlabel("wall time (s, after the initial mesh)")
+    ax.set_ylabel("RMS distance / bbox diagonal (fit subset)")
+    ax.set_title("fit_points: time to accuracy, bunny scan, 2,000 faces")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer points, shorter runs")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        spec = json.loads(args.child)
+        print(json.dumps(CASES[spec.pop("kind")](spec)))
+        return
+
+    quick = args.quick
+    RESULTS.mkdir(exist_ok=True)
+    pts, diag, name = _scan(quick)
+    print(f"data: {name}, {len(pts)} points, reference diagonal {diag:.4f}")
+    report: dict = {
+        "data": name,
+        "points": len(pts),
+        "reference_diagonal": diag,
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "load_average_at_start": os.getloadavg(),
+        },
+    }
+
+    # 1. the acceptance protocol
+    proto = {}
+    for faces in (1000, 2000, 5000) if not quick else (2000,):
+        r = _run_case("protocol", {"quick": quick, "faces": faces})
+        proto[str(faces)] = r
+        print(
+            f"protocol {faces:5d} faces: {r['wall_seconds']:6.1f} s wall, "
+            f"{r['cpu_seconds']:.0f} s CPU, load {r['load_average']:.1f} "
+            f"(init {r['init_seconds']:.1f} s, {r['iterations']} its, {r['status']}), "
+            f"RMS {r['rms_all']:.3e} all / {r['rms_every_10th']:.3e} every 10th, "
+            f"peak {r['peak_mb']:.0f} MB"
+        )
+    report["protocol"] = proto
+
+    # 2. methods from one initial mesh
+    from fitting.init import initial_mesh
+
+    v0, f0 = initial_mesh(pts, faces=2000)
+    with tempfile.TemporaryDirectory() as tmp:
+        init_path = os.path.join(tmp, "init.npz")
+        np.savez(init_path, vertices=v0, faces=f0)
+        limit = 60 if quick else 400
+        plan = {
+            "lm": {"iterations": 15, "tolerance": 1e-4},
+            "adam": {"iterations": 200, "tolerance": 0.0},
+            "lbfgs": {"iterations": 60, "tolerance": 0.0},
+        }
+        methods = {}
+        for m, kw in plan.items():
+            spec = {"quick": quick, "init": init_path, "method": m, "time_limit": limit, **kw}
+            methods[m] = _run_case("method", spec)
+            r = methods[m]
+            print(
+                f"{m:6s}: {r['iterations']:3d} its in {r['wall_seconds']:6.1f} s ({r['status']}), "
+                f"final RMS {r['rms_all']:.3e} all / {r['rms_every_10th']:.3e} every 10th, "
+                f"peak {r['peak_mb']:.0f} MB"
+            )
+    adam_final = methods["adam"]["curve"][-1]["rms"]
+    t_adam = _time_to(methods["adam"]["curve"], adam_final)
+    ratios = {}
+    for m, r in methods.items():
+        t = _time_to(r["curve"], adam_final)
+        ratios[m] = {"seconds_to_adam_final": t, "speedup_vs_adam": (t_adam / t) if t else None}
+    print(f"\ntime to Adam's final RMS ({adam_final:.3e} on the fit subset):")
+    for m, q in ratios.items():
+        t, s = q["seconds_to_adam_final"], q["speedup_vs_adam"]
+        print(f"  {m:6s}: " + (f"{t:7.1f} s  ({s:5.1f}x Adam)" if t else "never"))
+    report["methods"] = methods
+    report["time_to_adam_final"] = {"target_rms": adam_final, **ratios}
+    _plot(methods, RESULTS / "fit_points_time_to_accuracy.png", adam_final)
+
+    # 3. against quadric decimation of the reference reconstruction
+    dec = _run_case("decimation", {"quick": quick, "counts": [1000, 2000, 5000]})
+    report["decimation"] = dec
+    if dec:
+        print("\nfaces  loopdiff fit (every 10th)  quadric decimation (every 10th)")
+        for n, d in dec.items():
+            ours = proto.get(n)
+            ours_s = f"{ours['rms_every_10th']:.3e}" if ours else "-"
+            print(f"{n:>5}  {ours_s:>26}  {d['rms_every_10th']:.3e}")
+
+    out = RESULTS / ("fit_points_quick.json" if quick else "fit_points.json")
+    out.write_text(json.dumps(report, indent=1))
+    print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+    main()
