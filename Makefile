@@ -19,7 +19,7 @@ PIP_INSTALL := $(PIP) install $(FIND_LINKS) -c constraints.txt
 # outweighs the gain on 2 cores). For a big suite: make test PYTEST_ARGS="-q -n auto"
 PYTEST_ARGS ?= -q
 
-.PHONY: venv test lint format demo bench clean
+.PHONY: venv test lint format demo bench docs clean
 
 venv: $(VENV)/.stamp
 
@@ -40,7 +40,19 @@ format: $(VENV)/.stamp
 	$(PY) -m ruff check --fix .
 
 demo: $(VENV)/.stamp
-	$(PY) -m loopdiff.demo --out out/demo
+	$(PY) -m fitting.demo --out out/demo
+
+# API docs (docs/_build/html).  Sphinx is installed here, on first use, rather than by `make venv`,
+# so that tests and lint do not need it.  -W --keep-going: every warning (a broken docstring,
+# a missing reference target in a toctree) fails the build, after all of them are listed; -E
+# re-reads every page so that warnings of unchanged pages are not skipped.
+docs: $(VENV)/.docs-stamp
+	$(PY) -m sphinx -W --keep-going -E -q -b html docs docs/_build/html
+	@echo "docs: docs/_build/html/index.html"
+
+$(VENV)/.docs-stamp: $(VENV)/.stamp pyproject.toml constraints.txt
+	$(PIP_INSTALL) -e ".[docs]"
+	touch $@
 
 bench: $(VENV)/.stamp
 	@set -e; for f in benchmarks/*.py; do \
@@ -49,5 +61,5 @@ bench: $(VENV)/.stamp
 	done
 
 clean:
-	rm -rf $(VENV) build dist out *.egg-info .pytest_cache .mypy_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) build dist out docs/_build *.egg-info .pytest_cache .mypy_cache .ruff_cache .hypothesis
 	find . -path ./.git -prune -o -name __pycache__ -type d -exec rm -rf {} +

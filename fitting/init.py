@@ -847,7 +847,7 @@ def mesh_from_user(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
 
     Raises:
         ValueError: bad vertex array (shape, NaN / Inf).
-        loopdiff.TopologyError (a ValueError): bad face indices, or a mesh that is open,
+        loopdiff.TopologyError: (a ValueError) bad face indices, or a mesh that is open,
             non-manifold, inconsistently oriented or has a vertex of valence < 3; the message
             names the offending element (in the cleaned mesh's numbering).
     """

@@ -500,9 +500,10 @@ def load_registered(conf_path: PathLike) -> tuple[np.ndarray, np.ndarray]:
         conf_path: the ``.conf`` file (see :func:`read_stanford_conf`).
 
     Returns:
-        ``points``: ``(N, 3)`` float64, the scans one after the other in ``.conf`` order, each
-        mapped by its pose (``p @ R + t``); ``scan``: ``(N,)`` int64, the index (into
-        ``read_stanford_conf(conf_path)``) of the scan each point came from.
+        ``(points, scan)``, where ``points`` is ``(N, 3)`` float64, the scans one after the other
+        in ``.conf`` order, each mapped by its pose (``p @ R + t``), and ``scan`` is ``(N,)``
+        int64, the index (into ``read_stanford_conf(conf_path)``) of the scan each point came
+        from.
 
     Raises:
         FileNotFoundError: if the ``.conf`` file or a scan it names is missing (naming both).

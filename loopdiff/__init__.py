@@ -13,6 +13,7 @@ from .eigen import Eigenstructure, eigenstructure
 from .errors import ParameterError, TopologyError, UnsupportedTopologyError
 from .io import load_mesh, save_mesh, to_trimesh
 from .module import LimitEvaluation, LoopSurface
+from .repair import RepairedMesh, RepairReport, repair_mesh
 from .sparse import SparseMatrix
 from .subdivision import subdivide
 from .topology import MeshTopology
@@ -25,12 +26,15 @@ __all__ = [
     "LoopSurface",
     "MeshTopology",
     "ParameterError",
+    "RepairReport",
+    "RepairedMesh",
     "SparseMatrix",
     "TopologyError",
     "UnsupportedTopologyError",
     "__version__",
     "eigenstructure",
     "load_mesh",
+    "repair_mesh",
     "save_mesh",
     "subdivide",
     "to_trimesh",

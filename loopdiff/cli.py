@@ -1,6 +1,6 @@
 """Command-line interface: ``loopdiff`` (or ``python -m loopdiff``).
 
-Subcommands: ``info``, ``tessellate``, ``evaluate``, ``fit-points``, ``demo``.  Run
+Subcommands: ``info``, ``repair``, ``tessellate``, ``evaluate``, ``fit-points``, ``demo``.  Run
 ``loopdiff COMMAND --help`` for each one's options.
 
 Exit status: 0 on success, 2 for bad input (missing or unreadable file, invalid mesh topology,
@@ -130,6 +130,8 @@ def _mesh_stats(verts: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
+    from .repair import boundary_loops
+
     n_v = max(len(verts), int(faces.max()) + 1 if faces.size else 0)
     edges, counts = _edge_counts(faces, n_v)
     valence = np.bincount(edges.reshape(-1), minlength=n_v)
@@ -138,6 +140,11 @@ def _mesh_stats(verts: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
     graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_v, n_v))
     _, labels = connected_components(graph, directed=False)
     hist_vals, hist_counts = np.unique(valence[used], return_counts=True)
+    # Boundary vertices are never extraordinary (LoopSurface's convention), so this count is
+    # meaningful before the mesh is valid and equals the isolated faces once it is.
+    on_boundary = np.zeros(n_v, dtype=bool)
+    on_boundary[edges[counts == 1].reshape(-1)] = True
+    extraordinary = used & (valence != 6) & ~on_boundary
     return {
         "vertices": len(verts),
         "unused_vertices": int((~used[: len(verts)]).sum()),
@@ -145,9 +152,11 @@ def _mesh_stats(verts: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
         "edges": len(edges),
         "components": len(np.unique(labels[used])),
         "boundary_edges": int((counts == 1).sum()),
+        "boundary_loops": boundary_loops(faces, n_v),
         "non_manifold_edges": int((counts > 2).sum()),
         "valence_histogram": {int(k): int(c) for k, c in zip(hist_vals, hist_counts, strict=True)},
         "extraordinary_vertices": int((used & (valence != 6)).sum()),
+        "multi_extraordinary_faces": int((extraordinary[faces].sum(axis=1) >= 2).sum()),
     }
 
 
@@ -165,17 +174,58 @@ def cmd_info(args: argparse.Namespace, out: _Output) -> int:
     for k, c in stats["valence_histogram"].items():
         say(f"  {k:>4}: {c}")
     say(f"extraordinary vertices (valence != 6): {stats['extraordinary_vertices']}")
-    say(f"boundary edges: {stats['boundary_edges']}")
+    say(f"boundary edges: {stats['boundary_edges']} (in {stats['boundary_loops']} loops)")
+    say(f"non-manifold edges: {stats['non_manifold_edges']}")
+    say(f"faces with >= 2 extraordinary vertices (isolated): {stats['multi_extraordinary_faces']}")
     try:
-        surf = _surface(args.mesh, verts, faces)
+        _surface(args.mesh, verts, faces)
     except InputError as exc:
-        say("faces with >= 2 extraordinary vertices (isolated): n/a")
-        say(f"valid: no: {exc.problem}")
+        note = ""
+        if stats["boundary_edges"] and _open_manifold(verts, faces):
+            note = " (otherwise manifold and consistently oriented)"
+        say(f"valid: no: {exc.problem}{note}")
         raise
-    say(
-        f"faces with >= 2 extraordinary vertices (isolated): {int(surf.layout.face_isolated.sum())}"
-    )
     say("valid: yes (closed, manifold, consistently oriented)")
+    return 0
+
+
+def _open_manifold(verts: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether the mesh is manifold and consistently oriented when boundaries are allowed."""
+    from .topology import MeshTopology
+
+    try:
+        MeshTopology.from_faces(faces, len(verts), allow_boundary=True)
+    except ValueError:
+        return False
+    return True
+
+
+def cmd_repair(args: argparse.Namespace, out: _Output) -> int:
+    import numpy as np
+
+    from .io import save_json, save_mesh, to_trimesh
+    from .repair import repair_mesh
+
+    _mesh_suffix(args.output)
+    tol = args.merge_tolerance
+    if not (np.isfinite(tol) and tol >= 0):
+        raise InputError(args.mesh, f"--merge-tolerance must be finite and >= 0, got {tol}")
+    verts, faces = _load_mesh(args.mesh, False, out)
+    t0 = time.perf_counter()
+    try:
+        fixed = repair_mesh(verts, faces, merge_tolerance=tol)
+    except ValueError as exc:
+        raise InputError(args.mesh, str(exc)) from exc
+    out.detail(f"repaired in {time.perf_counter() - t0:.3f} s")
+    report = fixed.report
+    if report.faces_out == 0:
+        raise InputError(args.mesh, "no faces left after repair (every face was degenerate)")
+    path = save_mesh(to_trimesh(fixed.vertices, fixed.faces), args.output)
+    out.say(f"repaired {args.mesh} -> {path}")
+    out.say(report.summary(examples=10 if out.verbose else 0))
+    if args.json is not None:
+        data = {"input": str(args.mesh), "output": str(path), **report.to_dict()}
+        out.say(f"wrote {save_json(data, args.json)}")
     return 0
 
 
@@ -442,6 +492,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mesh", metavar="MESH", help="triangle mesh (OBJ, PLY, OFF, STL, GLB, ...)")
     p.add_argument("--merge", action="store_true", help=merge_help)
     p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser(
+        "repair",
+        help="repair a triangle mesh into a manifold, consistently oriented control mesh",
+        description=(
+            "Merge duplicate vertices by position (also across texture and normal seams), drop "
+            "degenerate and duplicate faces (a face and its reversed copy cancel), flip away "
+            "zero-area faces, split non-manifold vertices (one copy per fan), peel faces off "
+            "non-manifold edges (faces stay glued in pairs within one sheet), orient every "
+            "component consistently (closed ones outward) and remove unreferenced vertices.  "
+            "Prints what changed and whether the result is closed; boundaries are kept and "
+            "reported (LoopSurface evaluates closed meshes only).  Details: loopdiff.repair."
+        ),
+        formatter_class=_Formatter,
+        parents=[flags],
+    )
+    p.add_argument("mesh", metavar="MESH", help="triangle mesh (OBJ, PLY, OFF, STL, GLB, ...)")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="OUT",
+        help=f"repaired mesh; format from the suffix: {', '.join(MESH_FORMATS)}",
+    )
+    p.add_argument(
+        "--merge-tolerance",
+        type=float,
+        default=1e-9,
+        metavar="REL",
+        help="merge vertices closer than REL times the bounding-box diagonal (0: exact only)",
+    )
+    p.add_argument("--json", metavar="FILE", help="also write the report (counts and ids) as JSON")
+    p.set_defaults(func=cmd_repair)
 
     p = sub.add_parser(
         "tessellate",

@@ -138,7 +138,7 @@ class Eigenstructure:
     # ---------------------------------------------------------------- Stam's eigenbasis
     @property
     def eigenvalues(self) -> np.ndarray:
-        """All ``K`` eigenvalues of ``A``: ring block first, then outer block."""
+        """All ``K`` eigenvalues of ``A``, ring block first, then outer block."""
         return np.concatenate([self.ring_eigenvalues, self.outer_eigenvalues])
 
     def _extension(self) -> tuple[np.ndarray, np.ndarray]:
@@ -174,8 +174,8 @@ class Eigenstructure:
 
     @property
     def jordan(self) -> np.ndarray:
-        """``J = Λ + N``: nonzero ``N`` only where an outer and a ring eigenvalue coincide and
-        couple (valence 3: the Jordan block at 1/16).  ``N² = 0``, so
+        """``J = Λ + N``, where ``N`` is nonzero only where an outer and a ring eigenvalue
+        coincide and couple (valence 3: the Jordan block at 1/16).  ``N² = 0``, so
         ``J^m = Λ^m + m Λ^{m-1} N``."""
         _, nil = self._extension()
         r = self.valence + 1

@@ -79,7 +79,7 @@ class LimitEvaluation:
 
     @property
     def principal_curvatures(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(k1, k2)`` with ``k1 >= k2``: ``H ± sqrt(H² − K)``."""
+        """``H ± sqrt(H² − K)``, as ``(k1, k2)`` with ``k1 >= k2``."""
         h, k = self.mean_curvature, self.gaussian_curvature
         root = torch.sqrt(torch.clamp(h * h - k, min=0))
         return h + root, h - root

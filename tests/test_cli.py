@@ -15,6 +15,8 @@ import trimesh
 import loopdiff
 from loopdiff.cli import main
 
+MESH_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes"
+
 
 def run(*args: object, cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
@@ -35,11 +37,11 @@ def ico(tmp_path: Path) -> Path:
 def test_help_subprocess(tmp_path: Path) -> None:
     res = run("--help", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    for cmd in ("info", "tessellate", "evaluate", "fit-points", "demo"):
+    for cmd in ("info", "repair", "tessellate", "evaluate", "fit-points", "demo"):
         assert cmd in res.stdout
 
 
-@pytest.mark.parametrize("cmd", ["info", "tessellate", "evaluate", "fit-points", "demo"])
+@pytest.mark.parametrize("cmd", ["info", "repair", "tessellate", "evaluate", "fit-points", "demo"])
 def test_subcommand_help(cmd: str, capsys: pytest.CaptureFixture[str]) -> None:
     # In-process (same code path as the console script) to keep the suite fast.
     assert main([cmd, "--help"]) == 0
@@ -60,8 +62,22 @@ def test_info(ico: Path) -> None:
     assert "     5: 12" in out and "     6: 30" in out
     assert "vertices: 42" in out and "faces: 80" in out and "components: 1" in out
     assert "extraordinary vertices (valence != 6): 12" in out
-    assert "boundary edges: 0" in out
+    assert "boundary edges: 0 (in 0 loops)" in out and "non-manifold edges: 0" in out
+    assert "faces with >= 2 extraordinary vertices (isolated): 0" in out
     assert "valid: yes" in out
+
+
+def test_info_open_mesh_counts_loops_and_says_it_is_manifold_otherwise(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    m = trimesh.creation.icosphere(subdivisions=1)
+    keep = np.ones(len(m.faces), dtype=bool)
+    keep[[0, 40]] = False  # two holes far apart
+    loopdiff.save_mesh(loopdiff.to_trimesh(m.vertices, m.faces[keep]), tmp_path / "open.ply")
+    assert main(["info", str(tmp_path / "open.ply")]) == 2
+    out = capsys.readouterr().out
+    assert "boundary edges: 6 (in 2 loops)" in out
+    assert "(otherwise manifold and consistently oriented)" in out
 
 
 def test_info_non_manifold_and_missing(tmp_path: Path) -> None:
@@ -157,3 +173,77 @@ def test_fit_points(ico: Path) -> None:
     metrics = json.loads((tmp / "fit" / "metrics.json").read_text())["metrics"]
     assert metrics["points"] == 3000 and metrics["fit_points"] == 2000
     assert metrics["rms"] < 1e-2
+
+
+def soup_obj(path: Path, flip: tuple[int, ...] = ()) -> Path:
+    """An icosphere as an OBJ 'soup' (three vertices per face), some faces reversed."""
+    m = trimesh.creation.icosphere(subdivisions=1)
+    faces = np.arange(3 * len(m.faces)).reshape(-1, 3)
+    faces[list(flip)] = faces[list(flip)][:, ::-1]
+    return loopdiff.save_mesh(loopdiff.to_trimesh(m.vertices[m.faces].reshape(-1, 3), faces), path)
+
+
+def test_repair_makes_a_soup_valid(tmp_path: Path) -> None:
+    soup_obj(tmp_path / "soup.obj", flip=(3, 7))
+    # One interpreter for the three commands keeps the test fast; exit codes are main()'s.
+    code = (
+        "import sys; from loopdiff.cli import main; "
+        "a = main(['info', 'soup.obj']); "
+        "b = main(['repair', 'soup.obj', '-o', 'fixed.ply', '--json', 'report.json']); "
+        "c = main(['info', 'fixed.ply']); sys.exit(100 * a + 10 * b + c)"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 200, res.stderr
+    before, after = res.stdout.split("repaired soup.obj -> ")
+    assert "valid: no" in before and "boundary edges: 240 (in 80 loops)" in before
+    assert "merged vertices: 198" in after and "flipped faces: 2" in after
+    assert after.rstrip().endswith("valid: yes (closed, manifold, consistently oriented)")
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["loop_surface_ready"] and report["vertices_out"] == 42
+    assert report["changes"]["flipped_faces"] == [3, 7]
+    v, f = loopdiff.load_mesh(tmp_path / "fixed.ply")
+    assert len(v) == 42 and len(f) == 80
+    loopdiff.LoopSurface(f)
+
+
+def test_repair_bad_input_exits_2_and_writes_nothing(
+    ico: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    tmp = ico.parent
+    assert main(["repair", str(tmp / "missing.obj"), "-o", str(tmp / "a.obj")]) == 2
+    assert main(["repair", str(ico), "-o", str(tmp / "a.xyz")]) == 2
+    assert main(["repair", str(ico), "-o", str(tmp / "a.obj"), "--merge-tolerance", "-1"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == f"loopdiff: error: {tmp / 'missing.obj'}: no such file"
+    assert "unsupported output format 'xyz'" in err[1]
+    assert "--merge-tolerance must be finite and >= 0" in err[2]
+    assert not (tmp / "a.obj").exists() and not (tmp / "a.xyz").exists()
+
+
+@pytest.mark.data
+@pytest.mark.parametrize(
+    ("name", "before", "after"),
+    [
+        ("spot", "non-manifold vertex", "valid: yes"),
+        ("teapot", "non-manifold vertex", "(otherwise manifold and consistently oriented)"),
+        ("beetle", "boundary edges", "(otherwise manifold and consistently oriented)"),
+        ("suzanne", "non-manifold edge", "(otherwise manifold and consistently oriented)"),
+    ],
+)
+def test_repair_real_meshes_info_before_and_after(
+    name: str, before: str, after: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = MESH_DIR / f"{name}.obj"
+    if not path.exists():
+        pytest.skip(f"{path} not found (see ../shared/data)")
+    assert main(["info", str(path)]) == 2
+    assert before in capsys.readouterr().err
+    out = tmp_path / f"{name}.obj"
+    assert main(["-q", "repair", str(path), "-o", str(out)]) == 0
+    assert capsys.readouterr().out == ""
+    status = main(["info", str(out)])
+    text = capsys.readouterr().out
+    assert after in text and "non-manifold edges: 0" in text
+    assert status == (0 if name == "spot" else 2)

@@ -6,23 +6,72 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
+import trimesh
+
+import loopdiff
+from loopdiff.demo import blob_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("name", ["quickstart.py", "nn_module.py"])
-def test_example_runs(name, tmp_path):
+def run_example(name: str, cwd: Path, *args: str) -> str:
     out = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / name)],
-        cwd=tmp_path,
+        [sys.executable, str(ROOT / "examples" / name), *args],
+        cwd=cwd,
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+@pytest.mark.parametrize("name", ["quickstart.py", "nn_module.py"])
+def test_example_runs(name, tmp_path):
+    stdout = run_example(name, tmp_path)
     if name == "quickstart.py":
         assert (tmp_path / "out" / "examples" / "limit.ply").stat().st_size > 0
     else:
-        last = float(out.stdout.strip().splitlines()[-1].split()[-1])
+        last = float(stdout.strip().splitlines()[-1].split()[-1])
         assert last < 1e-3  # the model reached the target surface
+
+
+def test_shape_optimization_reaches_a_sphere(tmp_path):
+    stdout = run_example("shape_optimization.py", tmp_path)
+    before, after = (float(t) for t in stdout.strip().splitlines()[-1].split()[-3::2])
+    assert before < 0.7 and after > 0.999  # isoperimetric quotient: 1 only for a sphere
+    change = float(stdout.split("quadrature of the constraint: ")[1].split()[0])
+    assert abs(change) < 1e-9
+    out = tmp_path / "out" / "examples" / "shape_optimization"
+    for name in ("shape_optimization.png", "control_after.obj", "limit_after.ply"):
+        assert (out / name).stat().st_size > 0, name
+
+
+def load_single_mesh(path: Path) -> trimesh.Trimesh:
+    """The one mesh in ``path``, with its stored normals (``force="mesh"`` would drop them)."""
+    loaded = trimesh.load(path, process=False)
+    if isinstance(loaded, trimesh.Scene):
+        (loaded,) = loaded.geometry.values()
+    return loaded
+
+
+def test_export_for_rendering_writes_normals_and_colours(tmp_path):
+    run_example("export_for_rendering.py", tmp_path, "--level", "2")
+    out = tmp_path / "out" / "examples" / "render"
+    meshes = {s: load_single_mesh(out / f"limit.{s}") for s in ("obj", "ply", "glb")}
+    ply = meshes["ply"]
+    assert ply.is_watertight and len(ply.faces) == 80 * 16  # the blob has 80 control faces
+    assert "mean_curvature" in ply.metadata["_ply_raw"]["vertex"]["data"].dtype.names
+    # The exact limit normals are stored, not ones recomputed from the facets.
+    vertices, faces = blob_mesh()
+    points, _, normals = loopdiff.LoopSurface(faces).tessellate(
+        torch.from_numpy(vertices), 2, return_normals=True
+    )
+    for suffix, mesh in meshes.items():
+        np.testing.assert_allclose(mesh.vertices, points.numpy(), atol=1e-6, err_msg=suffix)
+        np.testing.assert_allclose(mesh.vertex_normals, normals.numpy(), atol=1e-6, err_msg=suffix)
+        colours = mesh.visual.vertex_colors
+        assert colours.shape == (len(points), 4) and len(np.unique(colours, axis=0)) > 10
