@@ -94,7 +94,7 @@ __all__ = [
     "soft_silhouettes",
 ]
 
-Backface = Literal["cull", "keep"]
+Backface = Literal["cull", "keep", "contour"]
 
 #: Rows per forward task: small enough to balance threads, large enough that the per-task loop
 #: over all faces (to find those that overlap the band) stays negligible.
@@ -163,9 +163,49 @@ def _front_facing(tri: torch.Tensor) -> torch.Tensor:
 
 
 def _cull(backface: Backface) -> bool:
-    if backface not in ("cull", "keep"):
-        raise ValueError(f"backface must be 'cull' or 'keep', got {backface!r}")
-    return backface == "cull"
+    if backface not in ("cull", "keep", "contour"):
+        raise ValueError(f"backface must be 'cull', 'keep' or 'contour', got {backface!r}")
+    return backface != "keep"
+
+
+def _edge_twins(faces: np.ndarray) -> np.ndarray:
+    """``(F, 3)``: the face across edge ``k`` of face ``f`` (edge 0 is ``ab``, 1 ``bc``, 2
+    ``ca``), or -1 on a boundary or non-manifold edge."""
+    f = np.asarray(faces, dtype=np.int64)
+    a = f.reshape(-1)
+    b = np.roll(f, -1, axis=1).reshape(-1)
+    n = int(f.max()) + 1 if f.size else 1
+    key = a * n + b
+    rev = b * n + a
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    lo, hi = np.searchsorted(sk, rev, "left"), np.searchsorted(sk, rev, "right")
+    once = np.searchsorted(sk, key, "right") - np.searchsorted(sk, key, "left") == 1
+    # Manifold edges only: the reversed half-edge exists exactly once, and this one is unique.
+    ok = (hi - lo == 1) & once
+    twin = np.where(ok, order[np.minimum(lo, len(sk) - 1)] // 3, -1)
+    return twin.reshape(-1, 3)
+
+
+def _opened_edges(tri: np.ndarray, faces: np.ndarray, contour: bool) -> np.ndarray:
+    """``(N, F, 3)`` float flags: the edges that bound each face for inside distances.
+
+    SoftRas: all three.  ``contour``: the silhouette edges only — those whose neighbouring
+    face is back-facing in that view, or missing — so that a pixel inside the silhouette is
+    covered fully unless it is near the silhouette's own contour (no dips along edges between
+    two front faces, and the ``S = 1/2`` line on the contour itself).
+    """
+    n_views, n_faces = tri.shape[0], tri.shape[1]
+    if not contour:
+        return np.ones((n_views, n_faces, 3))
+    area2 = (tri[:, :, 2] - tri[:, :, 0]) * (tri[:, :, 5] - tri[:, :, 1]) - (
+        tri[:, :, 3] - tri[:, :, 1]
+    ) * (tri[:, :, 4] - tri[:, :, 0])
+    front = area2 < 0.0
+    twin = _edge_twins(faces)
+    across = np.where(twin >= 0, twin, 0)
+    other_front = front[:, across] & (twin >= 0)[None]
+    return np.ascontiguousarray((~other_front).astype(np.float64))
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,7 +269,7 @@ def _face(tri, n, f, cull):
 
 
 @njit(cache=True)
-def _row(py, j0, m, face, r2, full, xs, es, ts, qxs, qys):
+def _row(py, j0, m, face, opened, edges_only, r2, full, xs, es, ts, qxs, qys):
     """The pairs of pixel centres ``(j0 + k, py)``, ``k < m``, with one face (see :func:`_face`).
 
     ``xs[k] = ±d²`` (``+`` inside) with ``d`` the distance to the face's boundary, or NaN where
@@ -239,6 +279,7 @@ def _row(py, j0, m, face, r2, full, xs, es, ts, qxs, qys):
     backward both call it, so they keep the same pairs with the same ``x``.
     """
     ax, ay, bx, by, cx, cy, il0, il1, il2, sgn = face
+    o0, o1, o2 = opened[0] > 0.0, opened[1] > 0.0, opened[2] > 0.0
     e0x, e0y = bx - ax, by - ay
     e1x, e1y = cx - bx, cy - by
     e2x, e2y = ax - cx, ay - cy
@@ -258,12 +299,17 @@ def _row(py, j0, m, face, r2, full, xs, es, ts, qxs, qys):
         q0x, q0y = w0x - t0 * e0x, w0y - t0 * e0y
         q1x, q1y = w1x - t1 * e1x, w1y - t1 * e1y
         q2x, q2y = w2x - t2 * e2x, w2y - t2 * e2y
-        d0 = q0x * q0x + q0y * q0y
-        d1 = q1x * q1x + q1y * q1y
-        d2 = q2x * q2x + q2y * q2y
+        # Inside, only the edges in ``opened`` bound the face (all three for SoftRas; for
+        # backface="contour" the silhouette edges only); outside, the triangle's distance.
+        # With ``edges_only`` every pixel gets minus its squared distance to the ``opened``
+        # edges (its side of the silhouette is decided by the caller).
+        inner = inside and not edges_only
+        d0 = q0x * q0x + q0y * q0y if (o0 or not (inside or edges_only)) else np.inf
+        d1 = q1x * q1x + q1y * q1y if (o1 or not (inside or edges_only)) else np.inf
+        d2 = q2x * q2x + q2y * q2y if (o2 or not (inside or edges_only)) else np.inf
         d = min(d0, min(d1, d2))
-        x = d if inside else -d
-        xs[k] = x if (inside | (d < r2)) else np.nan
+        x = d if inner else -d
+        xs[k] = x if (inner | (d < r2)) else np.nan
         if full:  # loop-invariant: the compiler makes two loops
             pick0 = (d0 <= d1) & (d0 <= d2)
             pick1 = (d1 <= d2) & ~pick0
@@ -274,8 +320,12 @@ def _row(py, j0, m, face, r2, full, xs, es, ts, qxs, qys):
 
 
 @njit(cache=True, parallel=True)
-def _coverage_forward(tri, cull, height, width, inv_sigma, r2, out):  # pragma: no cover
-    """``out[n, i, j] *= Π_f (1 - D_f)`` over the culled pairs (``out`` starts at 1).
+def _coverage_forward(
+    tri, opened, cull, maxagg, height, width, inv_sigma, r2, out, ties
+):  # pragma: no cover
+    """``out[n, i, j] *= Π_f (1 - D_f)`` over the culled pairs (``out`` starts at 1); with
+    ``maxagg``, ``out[n, i, j] = max_f x_f`` instead (``out`` starts at ``-inf``) and ``ties``
+    counts the faces that attain it (faces sharing the nearest contour vertex tie exactly).
 
     ``tri`` ``(N, F, 6)`` holds ``ax, ay, bx, by, cx, cy``.  One task per (view, band of rows):
     each pixel is written by one task, which multiplies its faces in face order.  Each row of a
@@ -302,16 +352,37 @@ def _coverage_forward(tri, cull, height, width, inv_sigma, r2, out):  # pragma: 
             m = j1 - j0 + 1
             for i in range(i0, i1 + 1):
                 _row(
-                    float(i), j0, m, face, r2, False, xs, no_edges, no_floats, no_floats, no_floats
+                    float(i),
+                    j0,
+                    m,
+                    face,
+                    opened[n, f],
+                    maxagg,
+                    r2,
+                    False,
+                    xs,
+                    no_edges,
+                    no_floats,
+                    no_floats,
+                    no_floats,
                 )
                 for k in range(m):
                     x = xs[k]
                     if x == x:  # kept
-                        out[n, i, j0 + k] *= _uncovered(x * inv_sigma)
+                        if maxagg:
+                            if x > out[n, i, j0 + k]:
+                                out[n, i, j0 + k] = x
+                                ties[n, i, j0 + k] = 1.0
+                            elif x == out[n, i, j0 + k]:
+                                ties[n, i, j0 + k] += 1.0
+                        else:
+                            out[n, i, j0 + k] *= _uncovered(x * inv_sigma)
 
 
 @njit(cache=True, parallel=True)
-def _coverage_backward(tri, cull, grad, inv_sigma, r2, gtri):  # pragma: no cover
+def _coverage_backward(
+    tri, opened, cull, maxagg, xmax, ties, cover, grad, inv_sigma, r2, gtri
+):  # pragma: no cover
     """``gtri[n, f] = -Σ_p grad[n, p] D_f(p) ∂x_f(p)/∂tri[n, f]`` over the same pairs.
 
     With ``grad = (∂L/∂P) P`` this is ``∂L/∂tri``, since ``∂P/∂x_f = -P D_f``.  Further
@@ -337,14 +408,23 @@ def _coverage_backward(tri, cull, grad, inv_sigma, r2, gtri):  # pragma: no cove
             m = max(j1 - j0 + 1, 0)
             g0 = g1 = g2 = g3 = g4 = g5 = 0.0
             for i in range(i0, i1 + 1):
-                _row(float(i), j0, m, face, r2, True, xs, es, ts, qxs, qys)
+                _row(float(i), j0, m, face, opened[n, f], maxagg, r2, True, xs, es, ts, qxs, qys)
                 for k in range(m):
                     w = grad[n, i, j0 + k]
                     x = xs[k]
-                    if w == 0.0 or x != x:
+                    if w == 0.0 or x != x or x == np.inf:  # dropped, or no bounding edge
                         continue
                     s = inv_sigma if x >= 0.0 else -inv_sigma  # ±0 has q = p: no contribution
-                    c = 2.0 * w * _sigmoid(x * inv_sigma) * s  # -2 ∂L/∂(d²)
+                    if maxagg:
+                        # S = sigmoid(max_f x_f / σ): only the winning face(s) move it; w is
+                        # ∂L/∂S · S (1 - S) here.
+                        if x != xmax[n, i, j0 + k]:
+                            continue
+                        # The covered side has +d²: the sign comes from the hard coverage.
+                        s = inv_sigma if cover[n, i, j0 + k] else -inv_sigma
+                        c = -2.0 * w * s / ties[n, i, j0 + k]  # tied edges share the step
+                    else:
+                        c = 2.0 * w * _sigmoid(x * inv_sigma) * s  # -2 ∂L/∂(d²)
                     start, end = c * (1.0 - ts[k]), c * ts[k]
                     # Edge 0 is (a, b), 1 is (b, c), 2 is (c, a); 0/1 factors keep sums exact.
                     e = es[k]
@@ -428,6 +508,7 @@ class _SoftSilhouette(torch.autograd.Function):
         xy: torch.Tensor,
         faces: torch.Tensor,
         cull: bool,
+        contour: bool,
         height: int,
         width: int,
         sigma: float,
@@ -438,8 +519,29 @@ class _SoftSilhouette(torch.autograd.Function):
         tri = np.ascontiguousarray(tri.reshape(xy.shape[0], len(faces_np), 6))
         uncovered = np.ones((xy.shape[0], height, width))
         _set_threads()
-        _coverage_forward(tri, cull, height, width, 1.0 / sigma, r2, uncovered)
+        opened = _opened_edges(tri, faces_np, contour)
+        if contour:
+            # The union's own soft edge: S = sigmoid(max_f x_f / σ), the sigmoid of the signed
+            # squared distance to the silhouette, instead of 1 - Π (1 - D_f), whose tails of
+            # the many small faces near the contour add up and push S = 1/2 outwards.
+            xmax = np.full((xy.shape[0], height, width), -np.inf)
+            ties = np.zeros((xy.shape[0], height, width))
+            _coverage_forward(tri, opened, cull, True, height, width, 1.0 / sigma, r2, xmax, ties)
+            cover = np.zeros((xy.shape[0], height, width), dtype=np.bool_)
+            _hard_coverage(tri, True, cover)
+            signed = np.where(cover, -xmax, xmax)  # ± squared distance to the contour
+            with np.errstate(over="ignore"):
+                uncovered = 1.0 / (1.0 + np.exp(signed / sigma))  # 1 - S
+            ctx.xmax, ctx.ties, ctx.cover = xmax, ties, cover
+        else:
+            _coverage_forward(
+                tri, opened, cull, False, height, width, 1.0 / sigma, r2, uncovered, uncovered
+            )
+            ctx.xmax = ctx.ties = np.zeros((1, 1, 1))
+            ctx.cover = np.zeros((1, 1, 1), dtype=np.bool_)
+        ctx.contour = contour
         ctx.faces = np.ascontiguousarray(faces_np)
+        ctx.opened = opened
         ctx.tri = tri
         ctx.uncovered = uncovered
         ctx.consts = (xy.shape[1], cull, sigma, r2)
@@ -451,14 +553,28 @@ class _SoftSilhouette(torch.autograd.Function):
     def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
         n_vertices, cull, sigma, r2 = ctx.consts
         # ∂L/∂P = -∂L/∂S; the kernel takes (∂L/∂P) P.
-        g = np.asarray(grad.detach().numpy(), dtype=np.float64) * -ctx.uncovered
+        g = np.asarray(grad.detach().numpy(), dtype=np.float64)
+        # SoftRas: the kernel takes (∂L/∂P) P; max aggregation: ∂L/∂S · S (1 - S).
+        g = g * (1.0 - ctx.uncovered) * ctx.uncovered if ctx.contour else g * -ctx.uncovered
         gtri = np.zeros(ctx.tri.shape)
         _set_threads()
-        _coverage_backward(ctx.tri, cull, g, 1.0 / sigma, r2, gtri)
+        _coverage_backward(
+            ctx.tri,
+            ctx.opened,
+            cull,
+            ctx.contour,
+            ctx.xmax,
+            ctx.ties,
+            ctx.cover,
+            g,
+            1.0 / sigma,
+            r2,
+            gtri,
+        )
         gxy = np.zeros((g.shape[0], n_vertices, 2))
         _scatter_to_vertices(gtri, ctx.faces, gxy)
         dtype = torch.empty((), dtype=grad.dtype).numpy().dtype
-        return torch.from_numpy(gxy.astype(dtype)), None, None, None, None, None, None
+        return torch.from_numpy(gxy.astype(dtype)), None, None, None, None, None, None, None
 
 
 # --------------------------------------------------------------------------------------------
@@ -487,7 +603,10 @@ def soft_silhouettes(
             200 px).
         eps: coverage below which a face-pixel pair is dropped (error bound, module docstring).
         backface: ``"keep"`` uses every face (continuous; the default), ``"cull"`` front faces
-            only (half the cost; see the module docstring for its defects).
+            only (half the cost; see the module docstring for its defects), ``"contour"`` front
+            faces whose inside is bounded by the silhouette edges only (closed, consistently
+            oriented meshes: ``S = 1`` inside except within the softness band of the contour,
+            ``S = 1/2`` on the contour; the choice of edges, like culling, has no gradient).
 
     Returns:
         ``(N, H, W)`` in ``[0, 1]``, the dtype of ``vertices``, differentiable in ``vertices``
@@ -505,7 +624,8 @@ def soft_silhouettes(
             "dense_soft_silhouettes runs on any device"
         )
     cull = _cull(backface)
-    return _SoftSilhouette.apply(xy, f, cull, height, width, float(sigma), r * r)
+    contour = backface == "contour"
+    return _SoftSilhouette.apply(xy, f, cull, contour, height, width, float(sigma), r * r)
 
 
 def _dense_chunk(

@@ -1,7 +1,7 @@
 """Command-line interface: ``loopdiff`` (or ``python -m loopdiff``).
 
-Subcommands: ``info``, ``repair``, ``tessellate``, ``evaluate``, ``fit-points``, ``demo``.  Run
-``loopdiff COMMAND --help`` for each one's options.
+Subcommands: ``info``, ``repair``, ``tessellate``, ``evaluate``, ``fit-points``,
+``fit-silhouettes``, ``demo``.  Run ``loopdiff COMMAND --help`` for each one's options.
 
 Exit status: 0 on success, 2 for bad input (missing or unreadable file, invalid mesh topology,
 bad parameters; the message names the file), 1 for unexpected failures, 130 on Ctrl-C.  Errors
@@ -17,6 +17,7 @@ import os
 import sys
 import time
 import traceback
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -31,6 +32,26 @@ MESH_FORMATS = ("obj", "ply", "off", "stl", "glb")
 _NORMAL_FORMATS = ("obj", "ply", "glb")  # formats that store per-vertex normals
 _FIELDS = ("position", "du", "dv", "duu", "duv", "dvv", "normal")
 _SCALARS = ("mean_curvature", "gaussian_curvature")
+_MASKS_HOWTO = """\
+masks and cameras from a mesh, in Python (e.g. to try a fit on a known shape):
+
+  from pathlib import Path
+  import numpy as np, torch, trimesh
+  from PIL import Image
+  from fitting.cameras import camera_sphere, save_cameras
+  from fitting.raster import hard_silhouettes
+
+  mesh = trimesh.creation.icosphere(subdivisions=3)    # or your mesh, centred at the origin
+  cams = camera_sphere(12, 3.0, image_size=(128, 128))  # 12 views on a sphere of radius 3
+  masks = hard_silhouettes(torch.tensor(mesh.vertices), torch.tensor(mesh.faces), cams)
+  Path("masks").mkdir(exist_ok=True)
+  for i, m in enumerate(masks.numpy()):                  # names sort in camera order
+      Image.fromarray(m.astype(np.uint8) * 255).save(f"masks/view_{i:03d}.png")
+  save_cameras(cams, "cams.json")
+
+then: loopdiff fit-silhouettes --masks masks --cameras cams.json -o out/fit
+
+Camera convention (fitting.cameras): OpenCV, x right, y down, z forward, X_c = R X_w + t."""
 
 
 class InputError(Exception):
@@ -422,10 +443,171 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     return 0
 
 
-def cmd_demo(args: argparse.Namespace, out: _Output) -> int:
-    from . import demo
+def _outdir(path: str) -> Path:
+    """``path`` as an output folder; InputError if a file is in the way (mkdir would fail late)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(path, "exists and is not a folder")
+    return p
 
-    argv = ["--out", args.out, "--level", str(args.level)]
+
+def _parse_stages(text: str, source: str) -> tuple[tuple[int, int], ...]:
+    """``"4:60,2:60,1:50"`` → ``((4, 60), (2, 60), (1, 50))`` (reduction:steps per stage)."""
+    stages = []
+    for item in text.split(","):
+        parts = item.strip().split(":")
+        try:
+            reduction, steps = (int(x) for x in parts)
+        except ValueError:
+            reduction, steps = 0, -1  # reported below with the item
+        if len(parts) != 2 or reduction < 1 or steps < 0:
+            raise InputError(
+                source,
+                f"--stages: expected REDUCTION:STEPS pairs (REDUCTION >= 1, STEPS >= 0) "
+                f"separated by commas, e.g. '4:60,2:60,1:50'; got {item.strip()!r} in {text!r}",
+            )
+        stages.append((reduction, steps))
+    return tuple(stages)
+
+
+def _load_masks(sources: list[str]) -> tuple[Any, str]:
+    """``((N, H, W) masks, source)``: one folder (its images sorted by name) or image files.
+
+    fitting's messages start with the file they are about (``<file>: ...`` or ``<file> is
+    empty: ...``); that file becomes the InputError's, so the usual format holds.
+    """
+    silhouettes = importlib.import_module("fitting.silhouettes")
+
+    if len(sources) == 1 and Path(sources[0]).is_dir():
+        folder = sources[0]
+        source: str = folder
+        candidates = [str(p) for p in Path(folder).iterdir()] + [folder]
+        arg: Any = folder
+    else:
+        if len(sources) == 1 and not Path(sources[0]).exists():
+            raise InputError(sources[0], "no such file or folder")
+        for s in sources:
+            _existing(s, "mask image (or give one folder)")
+        source = sources[0] if len(sources) == 1 else f"{sources[0]} ... ({len(sources)} files)"
+        candidates = list(sources)
+        arg = list(sources)
+    try:
+        return silhouettes.load_masks(arg), source
+    except ValueError as exc:
+        msg = str(exc)
+        for name in sorted(candidates, key=len, reverse=True):
+            if msg.startswith(f"{name}: "):
+                raise InputError(name, msg[len(name) + 2 :]) from exc
+            if msg.startswith(f"{name} "):  # "<file> is empty: ...", "<file> has size ..."
+                raise InputError(name, "mask " + msg[len(name) + 1 :]) from exc
+        raise InputError(source, msg) from exc
+
+
+def _load_checkpoint(path: str) -> None:
+    """Check that ``path`` is a silhouette-fit checkpoint whose mesh LoopSurface accepts."""
+    import numpy as np
+
+    _existing(path, "checkpoint file")
+    if not zipfile.is_zipfile(path):  # np.load would try to unpickle anything else
+        raise InputError(path, "not a checkpoint.npz (the NPZ file fit-silhouettes writes)")
+    try:
+        with np.load(path, allow_pickle=False) as ck:
+            missing = [k for k in ("vertices", "faces", "history", "steps") if k not in ck]
+            if missing:
+                raise InputError(path, f"not a fit-silhouettes checkpoint (no {missing})")
+            verts, faces = np.asarray(ck["vertices"]), np.asarray(ck["faces"])
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(path, f"cannot read checkpoint: {exc}") from exc
+    _surface(path, verts, faces)
+
+
+def cmd_fit_silhouettes(args: argparse.Namespace, out: _Output) -> int:
+    # Imported by name, as in cmd_fit_points (mypy checks loopdiff only).
+    silhouettes = importlib.import_module("fitting.silhouettes")
+    cameras_mod = importlib.import_module("fitting.cameras")
+
+    outdir = _outdir(args.output)
+    # Every input is read and checked before the fit starts, so that a bad one stops the run
+    # before anything is written to OUTDIR.
+    masks, source = _load_masks(args.masks)
+    _existing(args.cameras, "camera file")
+    try:
+        cameras = cameras_mod.load_cameras(args.cameras)
+    except UnicodeDecodeError as exc:  # a binary file (an image?) given as the camera file
+        raise InputError(args.cameras, "not a JSON camera file (not text)") from exc
+    except (ValueError, OSError) as exc:
+        raise InputError(args.cameras, _problem(args.cameras, exc)) from exc
+    try:
+        cameras_mod.check_cameras_match(cameras, tuple(masks.shape))
+    except ValueError as exc:
+        raise InputError(args.cameras, f"{exc}; masks: {source}") from exc
+    options: dict[str, Any] = {}
+    if "stages" in args:
+        options["stages"] = _parse_stages(args.stages, source)
+    if "faces" in args:
+        if args.faces < 20:
+            raise InputError(source, f"--faces must be >= 20, got {args.faces}")
+        options["faces"] = args.faces
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise InputError(source, f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    init = None
+    if args.init is not None:
+        verts, faces = _load_mesh(args.init, args.merge, out)
+        _surface(args.init, verts, faces)  # topology errors name the init mesh
+        init = (verts, faces)
+    if args.resume is not None:
+        _load_checkpoint(args.resume)
+    out.detail(f"{len(masks)} masks of {masks.shape[1]}x{masks.shape[2]} (H x W) from {source}")
+    try:
+        result = silhouettes.fit_silhouettes(
+            masks,
+            cameras,
+            init=init,
+            method=args.method,
+            time_limit=args.time_limit,
+            resume=args.resume,
+            outdir=outdir,
+            progress=not out.quiet,
+            **options,
+        )
+    except ValueError as exc:
+        # What is left is about masks and cameras together (an object behind a camera, an
+        # empty visual hull): the camera file is the likelier culprit.
+        start = args.init or args.resume
+        note = f" (initial mesh: {start})" if start and str(exc).startswith("camera ") else ""
+        raise InputError(args.cameras, f"{exc}{note}") from exc
+    m: dict[str, Any] = dict(result.metrics)
+    per_view = [float(v) for v in m["iou_per_view"]]
+    worst = min(range(len(per_view)), key=per_view.__getitem__)
+    out.say(
+        f"fit ({m['method']}, {m['steps']} steps, {m['status']}): IoU mean {float(m['iou']):.4f}, "
+        f"min {per_view[worst]:.4f} (view {worst}) on {m['views']} training views of "
+        f"{m['image_size'][0]}x{m['image_size'][1]} (H x W)"
+    )
+    out.say(
+        f"control mesh {m['control_vertices']} vertices / {m['control_faces']} faces, "
+        f"{float(m['seconds']):.1f} s"
+    )
+    written = sorted(p.name for p in outdir.iterdir() if p.is_file() and not p.name.startswith("."))
+    out.say(f"outputs in {outdir}/: {', '.join(written)}")
+    if m["status"] == "interrupted":
+        print(f"{PROG}: interrupted; the best mesh so far is in {outdir}/", file=sys.stderr)
+        return 130
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace, out: _Output) -> int:
+    # The main job (fitting.demo), which also writes loopdiff.demo's pictures into surface/.
+    demo = importlib.import_module("fitting.demo")
+
+    _outdir(args.out)
+    argv = ["--out", args.out]
+    if args.quick:
+        argv.append("--quick")
+    if args.no_bunny:
+        argv.append("--no-bunny")
     if out.quiet:
         argv.append("--quiet")
     return int(demo.main(argv) or 0)
@@ -594,7 +776,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--merge", action="store_true", help="merge duplicate vertices of --init")
     p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm", help="solver")
-    p.add_argument("--iterations", type=int, default=10, help="outer iterations at most")
+    p.add_argument("--iterations", type=int, default=8, help="outer iterations at most")
     p.add_argument(
         "--sample", type=int, default=30_000, help="fit on this many random points (0: all)"
     )
@@ -603,14 +785,76 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_fit_points)
 
     p = sub.add_parser(
+        "fit-silhouettes",
+        help="fit a Loop control mesh to multi-view silhouettes (masks + calibrated cameras)",
+        description=(
+            "Fit the limit surface of a control mesh to the silhouettes of calibrated views "
+            "(fitting.silhouettes.fit_silhouettes): the limit tessellation is rendered with a "
+            "soft rasterizer into every view and optimized for IoU, coarse to fine.  The start "
+            "is the visual hull of the masks (decimated to --faces) unless --init is given.  "
+            "Writes control.obj, control.ply, limit.ply, metrics.json, overlays.png, "
+            "convergence.png and a checkpoint to OUTDIR; Ctrl-C stops with the best mesh so "
+            "far on disk, --resume continues from the checkpoint."
+        ),
+        epilog=_MASKS_HOWTO,
+        formatter_class=_Formatter,
+        parents=[flags],
+    )
+    p.add_argument(
+        "--masks",
+        required=True,
+        nargs="+",
+        metavar="DIR_OR_FILES",
+        help="a folder of mask images (PNG/JPG/BMP, taken in name order) or the image files, one "
+        "per camera in the camera file's order; alpha channel if any, else grey > 50%% is inside",
+    )
+    p.add_argument(
+        "--cameras", required=True, metavar="FILE", help="camera file (fitting.cameras JSON)"
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--init", metavar="MESH", help="initial control mesh instead of the visual hull")
+    # --faces and --stages default to fit_silhouettes' own defaults (they are being tuned there),
+    # so they are only passed on when given.
+    g.add_argument(
+        "--faces",
+        type=int,
+        default=argparse.SUPPRESS,
+        help="face count of the visual-hull start (default: fit_silhouettes' faces)",
+    )
+    g.add_argument("--resume", metavar="CHECKPOINT", help="continue from a checkpoint.npz")
+    p.add_argument("--merge", action="store_true", help="merge duplicate vertices of --init")
+    p.add_argument("--method", choices=("adam", "lbfgs"), default="adam", help="optimizer")
+    p.add_argument(
+        "--stages",
+        default=argparse.SUPPRESS,
+        metavar="R:N,...",
+        help="coarse to fine, N steps on the masks reduced R times per stage, e.g. "
+        "'4:60,2:60,1:50' (default: fitting.silhouettes.DEFAULT_STAGES)",
+    )
+    p.add_argument(
+        "--time-limit", type=float, metavar="S", help="stop after S seconds (keeps the best mesh)"
+    )
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
+    p.set_defaults(func=cmd_fit_silhouettes)
+
+    p = sub.add_parser(
         "demo",
-        help="run the demo (meshes, checks and pictures)",
-        description="Run loopdiff.demo: evaluate a demo surface and write meshes and pictures.",
+        help="run the main job: fits to scans, plus the exact-evaluation pictures",
+        description=(
+            "Run fitting.demo (what 'make demo' runs): the exact-evaluation pictures of "
+            "loopdiff.demo in OUT/surface, a fit to a synthetic scan of a known surface in "
+            "OUT/synthetic (with its distance to the true surface) and, where "
+            "../shared/data/bunny-scans (or $LOOPDIFF_DATA) has it, a fit to the Stanford bunny "
+            "scan in OUT/bunny."
+        ),
         formatter_class=_Formatter,
         parents=[flags],
     )
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder")
-    p.add_argument("--level", type=int, default=4, help="tessellation level")
+    p.add_argument(
+        "--quick", action="store_true", help="smaller synthetic fit and no bunny (about a minute)"
+    )
+    p.add_argument("--no-bunny", action="store_true", help="skip the bunny scan fit")
     p.set_defaults(func=cmd_demo)
     return parser
 

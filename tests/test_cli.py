@@ -16,6 +16,7 @@ import loopdiff
 from loopdiff.cli import main
 
 MESH_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes"
+COMMANDS = ["info", "repair", "tessellate", "evaluate", "fit-points", "fit-silhouettes", "demo"]
 
 
 def run(*args: object, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -37,11 +38,11 @@ def ico(tmp_path: Path) -> Path:
 def test_help_subprocess(tmp_path: Path) -> None:
     res = run("--help", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    for cmd in ("info", "repair", "tessellate", "evaluate", "fit-points", "demo"):
+    for cmd in COMMANDS:
         assert cmd in res.stdout
 
 
-@pytest.mark.parametrize("cmd", ["info", "repair", "tessellate", "evaluate", "fit-points", "demo"])
+@pytest.mark.parametrize("cmd", COMMANDS)
 def test_subcommand_help(cmd: str, capsys: pytest.CaptureFixture[str]) -> None:
     # In-process (same code path as the console script) to keep the suite fast.
     assert main([cmd, "--help"]) == 0
@@ -247,3 +248,112 @@ def test_repair_real_meshes_info_before_and_after(
     text = capsys.readouterr().out
     assert after in text and "non-manifold edges: 0" in text
     assert status == (0 if name == "spot" else 2)
+
+
+def save_masks(masks: np.ndarray, folder: Path) -> Path:
+    """``(N, H, W)`` bool masks as ``folder/view_XX.png`` (names sort in view order)."""
+    from PIL import Image
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, m in enumerate(masks):
+        Image.fromarray(m.astype(np.uint8) * 255).save(folder / f"view_{i:02d}.png")
+    return folder
+
+
+@pytest.fixture
+def silhouette_scene(tmp_path: Path) -> Path:
+    """``masks/`` and ``cams.json``: an icosphere of radius 1 seen by 6 cameras at 48x48."""
+    from fitting.cameras import camera_sphere, save_cameras
+    from fitting.raster import hard_silhouettes
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    cams = camera_sphere(6, 3.0, image_size=(48, 48))
+    masks = hard_silhouettes(torch.tensor(sphere.vertices), torch.tensor(sphere.faces), cams)
+    save_masks(masks.numpy(), tmp_path / "masks")
+    save_cameras(cams, tmp_path / "cams.json")
+    return tmp_path
+
+
+def test_fit_silhouettes_writes_meshes_metrics_and_pictures(silhouette_scene: Path) -> None:
+    tmp = silhouette_scene
+    args = "fit-silhouettes --masks masks --cameras cams.json --faces 200 --stages 1:10"
+    res = run(*args.split(), "-o", "fit", cwd=tmp)
+    assert res.returncode == 0, res.stderr
+    assert "IoU mean" in res.stdout and "outputs in fit/" in res.stdout
+    for name in ("control.obj", "limit.ply", "metrics.json", "overlays.png", "convergence.png"):
+        assert (tmp / "fit" / name).stat().st_size > 0, name
+    metrics = json.loads((tmp / "fit" / "metrics.json").read_text())["metrics"]
+    assert metrics["views"] == 6 and metrics["steps"] == 10 and metrics["status"] == "done"
+    assert metrics["iou"] > 0.8  # the visual hull of a sphere is already close
+    _, f = loopdiff.load_mesh(tmp / "fit" / "control.obj")
+    loopdiff.LoopSurface(f)  # a valid control mesh
+
+
+def test_fit_silhouettes_bad_input_exits_2_names_the_file_and_writes_nothing(
+    silhouette_scene: Path,
+) -> None:
+    from PIL import Image
+
+    tmp = silhouette_scene
+    masks = np.stack([np.asarray(Image.open(p)) > 0 for p in sorted((tmp / "masks").iterdir())])
+    save_masks(masks[:5], tmp / "five")  # one mask fewer than cameras
+    save_masks(masks[:, :40, :40], tmp / "small")  # every mask smaller than the cameras' image
+    odd = save_masks(masks, tmp / "odd")
+    Image.fromarray(np.full((40, 48), 255, np.uint8)).save(odd / "view_03.png")
+    empty = save_masks(masks, tmp / "empty")
+    Image.fromarray(np.zeros((48, 48), np.uint8)).save(empty / "view_02.png")
+    # The same camera centres turned round (180° about their y axis): the object is behind.
+    from fitting.cameras import load_cameras, pinhole_cameras, save_cameras
+
+    cams = load_cameras(tmp / "cams.json")
+    turn = torch.diag(torch.tensor([-1.0, 1.0, -1.0], dtype=torch.float64))
+    E = turn @ cams.extrinsics[:, :3]
+    K = cams.intrinsics[:, :3, :3]
+    save_cameras(pinhole_cameras(K, E[:, :, :3], E[:, :, 3], 48, 48), tmp / "away.json")
+    cases = [
+        ["--masks", "five", "--cameras", "cams.json"],
+        ["--masks", "small", "--cameras", "cams.json"],
+        ["--masks", "odd", "--cameras", "cams.json"],
+        ["--masks", "empty", "--cameras", "cams.json"],
+        ["--masks", "masks", "--cameras", "missing.json"],
+        ["--masks", "masks", "--cameras", "away.json"],
+    ]
+    # One interpreter for every case keeps the test fast; the exit codes are main()'s.
+    code = (
+        "import sys; from loopdiff.cli import main; "
+        f"codes = [main(['fit-silhouettes', *c, '-o', 'fit']) for c in {cases!r}]; "
+        "print(codes); sys.exit(0 if codes == [2] * len(codes) else 1)"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.startswith("loopdiff: error:")]
+    assert len(lines) == len(cases), res.stderr
+    assert lines[0].startswith("loopdiff: error: cams.json: expected 6 masks (one per camera)")
+    assert "got 5" in lines[0] and "five" in lines[0]
+    assert (
+        lines[1].startswith("loopdiff: error: cams.json: mask size (40, 40)")
+        and "small" in lines[1]
+    )
+    assert lines[2].startswith(
+        f"loopdiff: error: {Path('odd', 'view_03.png')}: mask has size 40x48"
+    )
+    assert lines[3] == (
+        f"loopdiff: error: {Path('empty', 'view_02.png')}: mask is empty: no object pixels to fit"
+    )
+    assert lines[4] == "loopdiff: error: missing.json: no such file"
+    assert lines[5].startswith("loopdiff: error: away.json: camera 0: ") and "behind" in lines[5]
+    assert not (tmp / "fit").exists()
+
+
+def test_demo_quick_runs_the_main_job(tmp_path: Path) -> None:
+    res = run("demo", "--quick", "--out", "demo", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    out = tmp_path / "demo"
+    assert str(out.resolve()) in res.stdout
+    assert (out / "surface" / "curvature.png").stat().st_size > 0  # loopdiff.demo's pictures
+    for name in ("control.obj", "limit.ply", "metrics.json", "truth.json"):
+        assert (out / "synthetic" / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert "synthetic" in summary and "bunny" not in summary  # --quick skips the bunny

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -75,3 +76,44 @@ def test_export_for_rendering_writes_normals_and_colours(tmp_path):
         np.testing.assert_allclose(mesh.vertex_normals, normals.numpy(), atol=1e-6, err_msg=suffix)
         colours = mesh.visual.vertex_colors
         assert colours.shape == (len(points), 4) and len(np.unique(colours, axis=0)) > 10
+
+
+def test_fit_bunny_scan_falls_back_to_a_synthetic_scan(tmp_path):
+    # An empty --data folder takes the fallback wherever ../shared/data exists.
+    stdout = run_example("fit_bunny_scan.py", tmp_path, "--quick", "--data", str(tmp_path))
+    assert "not found: fitting a synthetic scan" in stdout
+    rms = float(stdout.split("RMS distance ")[1].split()[0])
+    assert rms < 0.02  # of the scan's diagonal, after two quick iterations
+    out = tmp_path / "out" / "examples" / "fit_bunny_scan"
+    for name in ("control.obj", "limit.ply", "metrics.json", "convergence.png", "error.png"):
+        assert (out / name).stat().st_size > 0, name
+
+
+def held_out_numbers(stdout: str) -> tuple[float, float]:
+    held = float(stdout.split("held-out IoU ")[1].split()[0])
+    chamfer = float(stdout.split("Chamfer distance ")[1].split()[0])
+    return held, chamfer
+
+
+def test_silhouettes_held_out_on_the_synthetic_shape(tmp_path):
+    stdout = run_example("silhouettes_held_out.py", tmp_path, "--quick", "--data", str(tmp_path))
+    assert "not found: fitting the limit surface of loopdiff.demo.blob_mesh()" in stdout
+    held, chamfer = held_out_numbers(stdout)
+    assert held > 0.8 and chamfer < 0.03  # 10 steps at 48 x 48 from the visual hull
+    out = tmp_path / "out" / "examples" / "silhouettes_held_out"
+    for name in ("overlays.png", "held_out_overlays.png", "control.obj", "limit.ply"):
+        assert (out / name).stat().st_size > 0, name
+    report = json.loads((out / "held_out.json").read_text())
+    assert len(report["held_out_iou"]) == 12
+    assert report["chamfer_relative"] == pytest.approx(chamfer, rel=1e-2)  # printed to 3 digits
+
+
+@pytest.mark.data
+def test_silhouettes_held_out_on_spot(tmp_path):
+    data = ROOT.parent / "shared" / "data"
+    if not (data / "meshes" / "spot.obj").exists():
+        pytest.skip(f"{data / 'meshes' / 'spot.obj'} not found")
+    stdout = run_example("silhouettes_held_out.py", tmp_path, "--quick", "--data", str(data))
+    assert "target: Spot" in stdout
+    held, chamfer = held_out_numbers(stdout)
+    assert held > 0.75 and chamfer < 0.03

@@ -306,7 +306,7 @@ def test_errors_name_what_is_wrong(ball):
         soft_silhouettes(v, f, cams, sigma=0.0)
     with pytest.raises(ValueError, match=r"eps must lie in \(0, 0.5\)"):
         soft_silhouettes(v, f, cams, eps=0.5)
-    with pytest.raises(ValueError, match="backface must be 'cull' or 'keep'"):
+    with pytest.raises(ValueError, match="backface must be 'cull', 'keep' or 'contour'"):
         soft_silhouettes(v, f, cams, backface="front")  # type: ignore[arg-type]
     mixed = PinholeCamera(
         cams.intrinsics, cams.extrinsics, torch.tensor([24.0, 30.0]), cams.width.clone()

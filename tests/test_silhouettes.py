@@ -1,0 +1,140 @@
+"""fit_silhouettes and its losses: a sphere's radius from masks, unbiased soft contours, inputs."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.ndimage import binary_erosion
+
+import fitting
+from fitting.cameras import camera_sphere
+from fitting.raster import hard_silhouettes, soft_silhouettes
+from fitting.silhouette_losses import mask_pyramid, scale_cameras, sigma_schedule, soft_iou_loss
+
+
+@pytest.fixture(scope="module")
+def sphere_views():
+    ico = trimesh.creation.icosphere(subdivisions=4)
+    truth = torch.tensor(ico.vertices * 0.3)
+    faces = torch.tensor(ico.faces)
+    cams = camera_sphere(8, 2.0, fov_deg=35, image_size=(96, 96))
+    return truth, faces, cams, hard_silhouettes(truth, faces, cams)
+
+
+def test_fit_recovers_a_spheres_radius_from_its_masks(sphere_views):
+    _, _, cams, masks = sphere_views
+    start = trimesh.creation.icosphere(subdivisions=2)
+    res = fitting.fit_silhouettes(
+        masks,
+        cams,
+        init=(np.asarray(start.vertices) * 0.4, np.asarray(start.faces)),
+        stages=((1, 80),),
+        eval_every=10,
+        learning_rate=3e-3,  # far start: larger steps than the visual-hull default
+    )
+    pts, _ = res.surface.tessellate(torch.from_numpy(res.vertices), 2)
+    radius = pts.norm(dim=1)
+    assert abs(float(radius.mean()) - 0.3) < 0.003  # a third of a pixel at this scale
+    assert float(radius.std()) < 0.006
+    assert res.metrics["iou"] > 0.98
+    measured = [h["iou"] for h in res.history if "iou" in h]
+    assert measured[0] < 0.8 < measured[-1]
+
+
+def test_contour_soft_silhouette_is_unbiased_and_full_inside(sphere_views):
+    truth, faces, cams, masks = sphere_views
+    soft = soft_silhouettes(truth, faces, cams, sigma=0.5, backface="contour")
+    # S = 1/2 on the contour, symmetric about it: the soft area equals the hard one.
+    assert abs(float(soft.sum() / masks.sum()) - 1.0) < 0.01
+    assert float(soft[masks].min()) >= 0.5 - 1e-9
+    inner = torch.from_numpy(np.stack([binary_erosion(m, iterations=3) for m in masks.numpy()]))
+    assert bool((soft[inner] == 1.0).all())
+
+
+def test_soft_iou_loss_is_smallest_at_the_true_size(sphere_views):
+    truth, faces, cams, masks = sphere_views
+    losses = [
+        float(
+            soft_iou_loss(
+                soft_silhouettes(truth * s, faces, cams, sigma=0.5, backface="contour"),
+                masks.double(),
+            )
+        )
+        for s in (0.98, 1.0, 1.02)
+    ]
+    assert losses[1] < losses[0] and losses[1] < losses[2]
+
+
+def test_contour_gradients_match_finite_differences():
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    v = torch.tensor(ico.vertices, dtype=torch.float64, requires_grad=True)
+    f = torch.tensor(ico.faces)
+    cams = camera_sphere(2, 4.0, fov_deg=30, image_size=(16, 16))
+
+    def render(x):
+        return soft_silhouettes(x, f, cams, sigma=2.0, backface="contour", eps=1e-9)
+
+    assert torch.autograd.gradcheck(render, (v,), eps=1e-6, atol=1e-5)
+
+
+def test_pyramid_cameras_see_the_downsampled_masks(sphere_views):
+    truth, faces, cams, masks = sphere_views
+    coarse = mask_pyramid(masks.double(), 1)[1]
+    small = hard_silhouettes(truth, faces, scale_cameras(cams, 48, 48))
+    agree = ((coarse >= 0.5) == small).double().mean()
+    assert coarse.shape == (8, 48, 48) and float(agree) > 0.98
+
+
+def test_sigma_schedule_narrows_then_holds():
+    values = [sigma_schedule(k, 10, 4.0, 0.5) for k in range(10)]
+    assert values[0] == 4.0 and values[-1] == pytest.approx(0.5)
+    assert all(a >= b for a, b in itertools.pairwise(values))
+
+
+def test_bad_inputs_name_the_problem(sphere_views):
+    _, _, cams, masks = sphere_views
+    with pytest.raises(ValueError, match="expected 8 masks"):
+        fitting.fit_silhouettes(masks[:5], cams)
+    empty = masks.clone()
+    empty[3] = False
+    with pytest.raises(ValueError, match="mask 3 is empty"):
+        fitting.fit_silhouettes(empty, cams)
+    with pytest.raises(ValueError, match="one size"):
+        fitting.load_masks([np.ones((4, 4)), np.ones((5, 4))])
+    with pytest.raises(ValueError, match="method"):
+        fitting.fit_silhouettes(masks, cams, method="sgd")
+
+
+def test_interrupt_keeps_the_best_mesh_on_disk(sphere_views, tmp_path, monkeypatch):
+    _, _, cams, masks = sphere_views
+    from fitting import silhouettes as module
+
+    calls = {"n": 0}
+    real = module._loss
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 30:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, "_loss", flaky)
+    start = trimesh.creation.icosphere(subdivisions=2)
+    res = fitting.fit_silhouettes(
+        masks,
+        cams,
+        init=(np.asarray(start.vertices) * 0.4, np.asarray(start.faces)),
+        stages=((1, 60),),
+        eval_every=5,
+        checkpoint_every=5,
+        outdir=tmp_path,
+    )
+    assert res.metrics["status"] == "interrupted"
+    saved = np.load(tmp_path / "checkpoint.npz")
+    assert np.array_equal(saved["vertices"], res.vertices)
+    for name in ("control.obj", "limit.ply", "metrics.json", "overlays.png", "convergence.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
