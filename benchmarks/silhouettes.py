@@ -22,8 +22,12 @@ Timings are wall-clock medians and minima over repeats after one warm-up call.  
 may be shared: the JSON records the load average before and after, and minima are the better
 estimate of the unloaded time.
 
-Usage: ``python benchmarks/silhouettes.py [--quick]``.  :func:`rasterizer_table` returns the
-rows; a fit table can be added next to it in :func:`main` under its own key.
+4. the fit table (:func:`fit_table`): ``fit_silhouettes`` on ``spot`` and ``stanford-bunny``
+   (``../shared/data/meshes``; skipped where absent) from 12 hard-silhouette views at 256², its
+   time, IoU on the training views and on 12 held-out views, and the Chamfer distance to the
+   true mesh in both directions (truth → fit is large where silhouettes cannot see a concavity).
+
+Usage: ``python benchmarks/silhouettes.py [--quick]``.
 """
 
 from __future__ import annotations
@@ -204,6 +208,93 @@ def _print_row(row: dict[str, object]) -> None:
     )
 
 
+# --------------------------------------------------------------------------------------------
+# fit table: fit_silhouettes on real meshes, scored on held-out views and by Chamfer distance
+# --------------------------------------------------------------------------------------------
+MESHES = HERE.parents[1] / "shared" / "data" / "meshes"
+
+
+def _reference(name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The mesh, seams merged, centred, scaled to a unit bounding-box diagonal (y up)."""
+    import trimesh
+
+    path = MESHES / f"{name}.obj"
+    if not path.exists():
+        return None
+    mesh = trimesh.load(path, process=False, force="mesh")
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    lo, hi = v.min(0), v.max(0)
+    return (v - (lo + hi) / 2) / np.linalg.norm(hi - lo), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def _chamfer(a_v, a_f, b_v, b_f, n: int = 30_000) -> tuple[float, float]:
+    """Mean distances ``truth → fit`` and ``fit → truth`` between area-uniform samples."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    a, _ = trimesh.sample.sample_surface(trimesh.Trimesh(a_v, a_f, process=False), n, seed=0)
+    b, _ = trimesh.sample.sample_surface(trimesh.Trimesh(b_v, b_f, process=False), n, seed=1)
+    return float(cKDTree(b).query(a)[0].mean()), float(cKDTree(a).query(b)[0].mean())
+
+
+def fit_table(quick: bool = False) -> list[dict[str, object]]:
+    """Fit 12 training views (256², Fibonacci sphere), score 12 held-out views (rotated lattice)."""
+    from fitting.cameras import camera_sphere
+    from fitting.raster import iou
+    from fitting.silhouettes import FAR_STAGES, fit_silhouettes
+
+    size = 128 if quick else 256
+    plans = [("spot", None, {}), ("stanford-bunny", None, {})]
+    if not quick:
+        plans.append(
+            ("spot", "icosphere", {"stages": FAR_STAGES, "learning_rate": 6e-3, "faces": 1280})
+        )
+    rows: list[dict[str, object]] = []
+    for name, init, kw in plans:
+        ref = _reference(name)
+        if ref is None:
+            print(f"{name}: not found in {MESHES}, skipped")
+            continue
+        v, f = ref
+        vt, ft = torch.from_numpy(v), torch.from_numpy(f)
+        common = {"up": (0.0, 1.0, 0.0), "fov_deg": 35.0, "image_size": (size, size)}
+        train = camera_sphere(12, 2.2, **common)
+        held = camera_sphere(12, 2.2, seed=7, **common)
+        masks = hard_silhouettes(vt, ft, train)
+        t0 = time.perf_counter()
+        res = fit_silhouettes(masks, train, init=init, **kw)
+        seconds = time.perf_counter() - t0
+        pts, tris = res.surface.tessellate(torch.from_numpy(res.vertices), 2)
+        scores = iou(hard_silhouettes(pts, tris, held), hard_silhouettes(vt, ft, held))
+        to_fit, to_truth = _chamfer(v, f, pts.numpy(), tris.numpy())
+        row = {
+            "mesh": name,
+            "init": init or "visual_hull",
+            "image": size,
+            "control_faces": len(res.faces),
+            "steps": res.metrics["steps"],
+            "seconds": seconds,
+            "train_iou": res.metrics["iou"],
+            "held_out_iou_mean": float(scores.mean()),
+            "held_out_iou_min": float(scores.min()),
+            "chamfer_truth_to_fit": to_fit,
+            "chamfer_fit_to_truth": to_truth,
+            "chamfer_symmetric": 0.5 * (to_fit + to_truth),
+        }
+        rows.append(row)
+        print(
+            f"{name:15s} {row['init']:11s} {size:4d}² {len(res.faces):5d} faces "
+            f"{res.metrics['steps']:4d} steps {seconds:6.1f} s | "
+            f"train IoU {res.metrics['iou']:.4f} "
+            f"| held-out {row['held_out_iou_mean']:.4f} (min {row['held_out_iou_min']:.4f}) "
+            f"| Chamfer {row['chamfer_symmetric']:.4f} (truth→fit {to_fit:.4f}, "
+            f"fit→truth {to_truth:.4f}) of the diagonal",
+            flush=True,
+        )
+    return rows
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer sizes, no 256² dense case")
@@ -222,7 +313,8 @@ def main(argv: list[str] | None = None) -> None:
     assert isinstance(machine, dict)
     machine["numba_threading_layer"] = _threading_layer()
     machine["load_average_after"] = list(os.getloadavg())
-    # A fit table (fit_silhouettes on the same scenes) belongs here: results["fit"] = ...
+    print("\nfit_silhouettes: 12 training views, 12 held-out views (12 other directions)")
+    results["fit"] = fit_table(quick=args.quick)
     save_json(results, args.out)
     print(f"wrote {args.out}")
 
