@@ -242,15 +242,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         init_path = os.path.join(tmp, "init.npz")
         np.savez(init_path, vertices=v0, faces=f0)
-        limit = 60 if quick else 400
+        scale = 0.2 if quick else 1.0
         plan = {
-            "lm": {"iterations": 15, "tolerance": 1e-4},
-            "adam": {"iterations": 200, "tolerance": 0.0},
-            "lbfgs": {"iterations": 60, "tolerance": 0.0},
+            "lm": {"iterations": 15, "tolerance": 1e-4, "time_limit": 120 * scale},
+            "adam": {"iterations": 200, "tolerance": 0.0, "time_limit": 300 * scale},
+            "lbfgs": {"iterations": 60, "tolerance": 0.0, "time_limit": 200 * scale},
         }
         methods = {}
         for m, kw in plan.items():
-            spec = {"quick": quick, "init": init_path, "method": m, "time_limit": limit, **kw}
+            spec = {"quick": quick, "init": init_path, "method": m, **kw}
             methods[m] = _run_case("method", spec)
             r = methods[m]
             print(

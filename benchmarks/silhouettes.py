@@ -12,7 +12,8 @@ torch's thread count):
 
 1. ``soft_silhouettes`` forward, and forward + backward of ``(S * w).sum()`` to the tessellation
    points (σ = 1 px², ε = 1e-4), with every face (``backface="keep"``, the default) and with
-   back faces culled (``"cull"``, about half the pairs);
+   back faces culled (``"cull"``, about half the pairs), and in ``"contour"`` mode (front faces,
+   distance to the silhouette contour; what ``fit_silhouettes`` renders);
 2. ``hard_silhouettes`` (binary coverage, used for masks and IoU);
 3. for the small cases only, ``dense_soft_silhouettes`` (every face at every pixel, pure torch,
    autograd) forward + backward, its ratio to the culled time and the largest difference between
@@ -155,8 +156,10 @@ def _case(points, triangles, cams, weights, n_threads, dense: bool) -> dict[str,
     fwd = _times(forward, repeats)
     fwd_bwd = _times(forward_backward, repeats)
     cull = _times(lambda: forward_backward("cull"), repeats)
+    contour = _times(lambda: forward_backward("contour"), repeats)
     hard = _times(lambda: hard_silhouettes(x.detach(), triangles, cams), repeats)
     row: dict[str, object] = {
+        "forward_backward_contour_s": {"median": contour[0], "min": contour[1]},
         "views": n_views,
         "resolution": size,
         "triangles": len(triangles),
@@ -186,13 +189,15 @@ def _case(points, triangles, cams, weights, n_threads, dense: bool) -> dict[str,
 
 _HEADER = (
     f"{'views':>5} {'res':>4} {'tris':>6} {'thr':>3} | {'fwd ms':>7} | {'fwd+bwd ms':>10} "
-    f"{'(min)':>7} | {'cull ms':>7} | {'hard ms':>7} | {'dense s':>7} {'ratio':>6} {'max|Δ|':>8}"
+    f"{'(min)':>7} | {'cull ms':>7} | {'contour':>7} | {'hard ms':>7} | "
+    f"{'dense s':>7} {'ratio':>6} {'max|Δ|':>8}"
 )
 
 
 def _print_row(row: dict[str, object]) -> None:
     fb, cull = row["forward_backward_s"], row["cull_forward_backward_s"]
-    assert isinstance(fb, dict) and isinstance(cull, dict)
+    contour = row["forward_backward_contour_s"]
+    assert isinstance(fb, dict) and isinstance(cull, dict) and isinstance(contour, dict)
     dense = (
         f"{row['dense_forward_backward_s']:7.2f} {row['dense_over_culled']:6.0f} "
         f"{row['max_abs_difference_vs_dense']:8.1e}"
@@ -203,6 +208,7 @@ def _print_row(row: dict[str, object]) -> None:
         f"{row['views']:>5} {row['resolution']:>4} {row['triangles']:>6} {row['threads']:>3} | "
         f"{1e3 * row['forward_s']['median']:7.1f} | "  # type: ignore[index]
         f"{1e3 * fb['median']:10.1f} {1e3 * fb['min']:7.1f} | {1e3 * cull['median']:7.1f} | "
+        f"{1e3 * contour['median']:7.1f} | "
         f"{1e3 * row['hard_s']['median']:7.1f} | {dense}",  # type: ignore[index]
         flush=True,
     )
