@@ -9,6 +9,7 @@ derivatives, normals and curvature, and gradients to the vertices and to the par
 >>> pts = surf(vertices, face, uv)                         # doctest: +SKIP
 """
 
+from .creases import SharpnessTags, tag_creases
 from .eigen import Eigenstructure, eigenstructure
 from .errors import ParameterError, TopologyError, UnsupportedTopologyError
 from .io import load_mesh, save_mesh, to_trimesh
@@ -28,6 +29,7 @@ __all__ = [
     "ParameterError",
     "RepairReport",
     "RepairedMesh",
+    "SharpnessTags",
     "SparseMatrix",
     "TopologyError",
     "UnsupportedTopologyError",
@@ -37,5 +39,6 @@ __all__ = [
     "repair_mesh",
     "save_mesh",
     "subdivide",
+    "tag_creases",
     "to_trimesh",
 ]

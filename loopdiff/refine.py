@@ -15,8 +15,9 @@ of undirected edge ``e`` gets id ``V + e``.  Face ``f = (c0, c1, c2)`` with edge
 
 so refined face ``4 f + j`` is sub-face ``j`` of face ``f``.  The rules come from
 :mod:`loopdiff.rules`; rows of the subdivision matrix for boundary elements are marked invalid
-(boundaries are added by a later issue), which is also what the local templates of
-:mod:`loopdiff.eigen` rely on: there only interior rows are ever used.
+(boundaries, creases and corners are refined by :mod:`loopdiff.refine_sharp`), which is also
+what the local templates of :mod:`loopdiff.eigen` rely on: there only interior rows are ever
+used.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import scipy.sparse as sp
 from . import rules
 from .topology import MeshTopology
 
-__all__ = ["SUBFACE_MAPS", "Refinement", "refine", "ring_masks"]
+__all__ = ["SUBFACE_MAPS", "Refinement", "refine", "refine_faces", "ring_masks"]
 
 #: Affine maps from a parent face's (u, v) to sub-face j's local (s, t): ``st = M @ uv + c``.
 SUBFACE_MAPS: tuple[
@@ -89,14 +90,14 @@ def ring_masks(
     return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
 
-def refine(topo: MeshTopology) -> Refinement:
-    """Refine ``topo`` once with Loop's rules (interior rules only)."""
+def refine_faces(topo: MeshTopology) -> np.ndarray:
+    """``(4F, 3)`` faces of the refined mesh, in the order of the module docstring."""
     f = topo.faces
     nv, nf = topo.num_vertices, topo.num_faces
     he = topo.halfedge_edge.reshape(nf, 3) + nv  # odd vertex id on edge (c_i, c_{i+1})
     m01, m12, m20 = he[:, 0], he[:, 1], he[:, 2]
     c0, c1, c2 = f[:, 0], f[:, 1], f[:, 2]
-    faces = np.stack(
+    return np.stack(
         [
             np.stack([c0, m01, m20], 1),
             np.stack([m01, c1, m12], 1),
@@ -105,6 +106,15 @@ def refine(topo: MeshTopology) -> Refinement:
         ],
         axis=1,
     ).reshape(-1, 3)
+
+
+def refine(topo: MeshTopology) -> Refinement:
+    """Refine ``topo`` once with Loop's rules (interior rules only).
+
+    Boundaries, creases and corners: :func:`loopdiff.refine_sharp.refine_sharp`.
+    """
+    nv = topo.num_vertices
+    faces = refine_faces(topo)
 
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .creases import BOUNDARY_OPTIONS, SharpnessTags
 from .refine import refine
+from .refine_sharp import refine_sharp
 from .sparse import SparseMatrix, apply_sparse
 from .topology import MeshTopology
 
@@ -13,34 +15,69 @@ __all__ = ["subdivide"]
 
 
 def subdivide(
-    vertices: torch.Tensor | np.ndarray, faces: object, levels: int = 1
+    vertices: torch.Tensor | np.ndarray,
+    faces: object,
+    levels: int = 1,
+    creases: tuple[object, object] | None = None,
+    corners: tuple[object, object] | None = None,
+    boundary: str = "edge_only",
 ) -> tuple[torch.Tensor | np.ndarray, np.ndarray]:
     """Apply ``levels`` steps of Loop subdivision (Loop's original β, as in Stam's paper).
 
-    The limit surface of the result is the limit surface of the input.
+    The limit surface of the result is the limit surface of the input.  Open meshes and sharp
+    features follow OpenSubdiv's rules (see :mod:`loopdiff.creases`): boundary edges are
+    infinitely sharp, the boundary curve converges to the cubic B-spline of the boundary polygon,
+    and every finite sharpness drops by 1 per level.
 
     Args:
         vertices: ``(V, 3)`` or ``(B, V, 3)`` torch tensor (differentiable) or numpy array.
-        faces: ``(F, 3)`` closed, manifold, consistently oriented triangle mesh.
+        faces: ``(F, 3)`` manifold, consistently oriented triangle mesh (boundaries allowed).
         levels: number of steps (>= 0).
+        creases: optional ``(edges (K, 2) int, sharpness (K,) or scalar)``; ``inf`` (or >= 10)
+            is infinitely sharp.
+        corners: optional ``(vertices (C,) int, sharpness (C,) or scalar)``.
+        boundary: ``"edge_only"`` (OpenSubdiv's default) or ``"edge_and_corner"`` (a boundary
+            vertex with a single face is also a sharp corner).
 
     Returns:
         ``(vertices, faces)``: ``(V', 3)`` of the same type as the input and ``(4^levels F, 3)``
         int64 faces.  Even vertices keep their ids; odd vertex of edge ``e`` gets ``V + e``
         (edges in :attr:`MeshTopology.edges` order), and face ``f`` becomes ``4f .. 4f+3``.
+
+    Raises:
+        TopologyError: invalid faces (non-manifold, mis-oriented, ...) or tags that are not
+            edges/vertices of the mesh.
+        ValueError: negative or NaN sharpness, bad shapes or options.
+
+    Examples:
+        >>> import numpy as np
+        >>> v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+        >>> v1, f1 = subdivide(v, [[0, 1, 2]], levels=1)   # a single open triangle
+        >>> v1.shape, f1.shape
+        ((6, 3), (4, 3))
     """
     if levels < 0:
         raise ValueError(f"levels must be >= 0, got {levels}")
+    if boundary not in BOUNDARY_OPTIONS:
+        raise ValueError(f"boundary must be one of {BOUNDARY_OPTIONS}, got {boundary!r}")
     is_numpy = not isinstance(vertices, torch.Tensor)
     x = torch.as_tensor(np.asarray(vertices, dtype=np.float64)) if is_numpy else vertices
     assert isinstance(x, torch.Tensor)
     if x.shape[-1] != 3 or x.dim() not in (2, 3):
         raise ValueError(f"vertices must be (V, 3) or (B, V, 3), got {tuple(x.shape)}")
-    topo = MeshTopology.from_faces(faces, x.shape[-2])
+    topo = MeshTopology.from_faces(faces, x.shape[-2], allow_boundary=True)
     f = topo.faces
-    for _ in range(levels):
-        ref = refine(topo)
-        x = apply_sparse(SparseMatrix(ref.matrix), x)
-        f = ref.faces
-        topo = MeshTopology.from_faces(f, ref.num_vertices)
+    tags = SharpnessTags.from_tags(topo, creases, corners, boundary)
+    if not tags.has_features:
+        # Closed and untagged: the interior rules only (the same path as the evaluator's).
+        for _ in range(levels):
+            ref = refine(topo)
+            x = apply_sparse(SparseMatrix(ref.matrix), x)
+            f = ref.faces
+            topo = MeshTopology.from_faces(f, ref.num_vertices)
+    else:
+        for _ in range(levels):
+            sharp = refine_sharp(tags)
+            x = apply_sparse(SparseMatrix(sharp.matrix), x)
+            f, tags = sharp.faces, sharp.tags
     return (x.detach().numpy() if is_numpy else x), f

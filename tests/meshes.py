@@ -253,3 +253,23 @@ def random_closed_mesh(
         done += 1
     verts = verts + jitter * rng.normal(size=verts.shape)
     return verts, faces
+
+
+def triangle() -> tuple[np.ndarray, np.ndarray]:
+    """A single open triangle in the xy plane."""
+    return np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]])
+
+
+def cube() -> tuple[np.ndarray, np.ndarray]:
+    """Triangulated unit cube; vertices 4..7 are the top square (z = 1), counter-clockwise."""
+    v = np.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
+        dtype=np.float64,
+    )
+    quads = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    f = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    return v, f
+
+
+#: The four edges of :func:`cube`'s top square, a closed crease loop.
+TOP_LOOP = np.array([[4, 5], [5, 6], [6, 7], [7, 4]])

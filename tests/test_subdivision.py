@@ -30,7 +30,7 @@ from meshes import (
 from scipy.spatial import cKDTree
 
 import loopdiff
-from loopdiff import MeshTopology, TopologyError, UnsupportedTopologyError, subdivide
+from loopdiff import MeshTopology, TopologyError, subdivide
 
 MESHES = {
     "tetrahedron": tetrahedron,
@@ -413,10 +413,11 @@ def test_negative_levels_raise(levels):
 # ----------------------------------------------------------------------------- input checks
 
 
-def test_open_mesh_is_unsupported():
+def test_open_mesh_is_subdivided_with_boundary_rules():
+    # Boundaries are supported since the creases issue (tests/test_subdivision_open.py).
     v, f = octahedron()
-    with pytest.raises(UnsupportedTopologyError):
-        subdivide(v, f[1:])
+    fine, ff = subdivide(v, f[1:])
+    assert ff.shape == (28, 3) and np.isfinite(fine).all()
 
 
 def test_faces_indexing_missing_vertices_are_rejected():

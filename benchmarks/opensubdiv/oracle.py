@@ -34,7 +34,9 @@ Known OpenSubdiv 3.5 defects that this oracle passes through unchanged
 
 Public API: :func:`available`, :func:`evaluate`, :func:`time_evaluation`,
 plus :func:`uniform_limit_points` (independent exact limit positions from
-uniform subdivision + Loop limit masks, used by the self test).
+uniform subdivision + Loop limit masks, used by the self test) and
+:func:`uniform_refined_points` (the uniformly refined vertices themselves,
+with creases, corners and boundaries: a reference for plain subdivision).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ __all__ = [
     "evaluate",
     "time_evaluation",
     "uniform_limit_points",
+    "uniform_refined_points",
 ]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
@@ -382,19 +385,10 @@ def time_evaluation(
     }
 
 
-def uniform_limit_points(
-    vertices, faces, level, *, boundary="edge_only", creases=None, corners=None
-) -> dict:
-    """Exact limit positions of the level-``level`` uniformly refined vertices.
-
-    Independent of patches: uniform Loop subdivision followed by OpenSubdiv's
-    closed-form limit masks (PrimvarRefiner::Limit).  Every refined vertex is
-    reported once per base face containing it, with its (u,v) in that face.
-    Returns {"face_ids": (N,), "uv": (N,2), "position": (N,3)}.
-    """
+def _uniform(mode, vertices, faces, level, boundary, creases, corners) -> dict:
     mesh = _prepare_mesh(vertices, faces, creases, corners)
     rd, hdr, _, _, _ = _run(
-        2,
+        mode,
         mesh,
         np.zeros(0, int),
         np.zeros((0, 2)),
@@ -409,3 +403,30 @@ def uniform_limit_points(
         "uv": rd.take("<f8", 2 * N).reshape(N, 2),
         "position": rd.take("<f8", 3 * N).reshape(N, 3),
     }
+
+
+def uniform_refined_points(
+    vertices, faces, level, *, boundary="edge_only", creases=None, corners=None
+) -> dict:
+    """Positions of the level-``level`` uniformly refined vertices (plain subdivision).
+
+    OpenSubdiv's uniform refinement (PrimvarRefiner::Interpolate), with the
+    Sdc options, creases and corners given.  Same layout as
+    :func:`uniform_limit_points`: every refined vertex once per base face
+    containing it, with its (u,v) in that face.
+    Returns {"face_ids": (N,), "uv": (N,2), "position": (N,3)}.
+    """
+    return _uniform(3, vertices, faces, level, boundary, creases, corners)
+
+
+def uniform_limit_points(
+    vertices, faces, level, *, boundary="edge_only", creases=None, corners=None
+) -> dict:
+    """Exact limit positions of the level-``level`` uniformly refined vertices.
+
+    Independent of patches: uniform Loop subdivision followed by OpenSubdiv's
+    closed-form limit masks (PrimvarRefiner::Limit).  Every refined vertex is
+    reported once per base face containing it, with its (u,v) in that face.
+    Returns {"face_ids": (N,), "uv": (N,2), "position": (N,3)}.
+    """
+    return _uniform(2, vertices, faces, level, boundary, creases, corners)

@@ -16,7 +16,8 @@
 //   char[8]   magic "LDOSDIN1"
 //   int32[16] header:
 //       [0] version (=1)
-//       [1] mode: 0 = evaluate, 1 = timing, 2 = uniform-refinement limit check
+//       [1] mode: 0 = evaluate, 1 = timing, 2 = uniform-refinement limit check,
+//                 3 = uniform-refinement positions (the refined vertices themselves)
 //       [2] V  number of vertices         [3] F  number of triangles
 //       [4] P  number of query points     [5] NE number of crease edges
 //       [6] NC number of sharp corners
@@ -28,7 +29,7 @@
 //                    2 = BILINEAR_BASIS
 //      [12] useInfSharpPatch (0/1)
 //      [13] generateLegacySharpCornerPatches (0/1)
-//      [14] uniform level (mode 2)
+//      [14] uniform level (modes 2, 3)
 //      [15] reserved
 //   float64[V*3] vertices        int32[F*3] faces
 //   int32[P]     face ids        float64[P*2] (u, v)
@@ -43,7 +44,7 @@
 //       [6] refined vertices (all levels, without local points)
 //       [7] refiner max level          [8] number of patch arrays (NA)
 //       [9] number of timing repeats (NT)
-//      [10] N uniform check points (mode 2)
+//      [10] N uniform check points (modes 2, 3)
 //      [11] points for which no patch was found
 //   float64[8]: [0] setup seconds, [1] median seconds per evaluation call,
 //               [2] min seconds per call
@@ -56,8 +57,9 @@
 //     int32[P] triangle rotated flag, int32[P] PatchParam::IsRegular(),
 //     int32[P] PatchParam boundary mask, int32[P] patch index,
 //     int32[P] exact flag (regular LOOP patch without unresolved sharpness)
-//   mode 2 only:
-//     int32[N] base face, float64[N*2] (u, v), float64[N*3] exact limit position
+//   modes 2 and 3 only:
+//     int32[N] base face, float64[N*2] (u, v), float64[N*3] exact limit position (mode 2)
+//     or position of the refined vertex itself (mode 3)
 // ---------------------------------------------------------------------------
 
 #include <opensubdiv/far/topologyDescriptor.h>
@@ -451,14 +453,15 @@ struct Evaluator {
 };
 
 // ---------------------------------------------------------------------------
-// Mode 2: exact limit positions of uniformly refined vertices, with the
+// Modes 2 and 3: exact limit positions (mode 3: positions) of uniformly refined vertices, with the
 // (face, u, v) each one sits at.  This is an *independent* check of the patch
 // evaluation: it only uses subdivision + the closed-form Loop limit masks
 // (PrimvarRefiner::Limit), no patches at all.
 // ---------------------------------------------------------------------------
 
 static void uniformLimitCheck(Input const &in, std::vector<int32_t> &faceOut,
-                              std::vector<double> &uvOut, std::vector<double> &posOut) {
+                              std::vector<double> &uvOut, std::vector<double> &posOut,
+                              bool limitPositions) {
     int level = in.hdr[14];
     if (level < 1 || level > 8) fail("uniform level must be in 1..8");
     Far::TopologyRefiner *refiner = createRefiner(in);
@@ -474,8 +477,13 @@ static void uniformLimitCheck(Input const &in, std::vector<int32_t> &faceOut,
     Far::PrimvarRefinerReal<double> primvar(*refiner);
     Point3 const *srcLast = all.data() + offsetLast;
     Point3 *dstLimit = limit.data();
-    primvar.Limit(srcLast, dstLimit);
-    if (!g_osdError.empty()) fail("PrimvarRefiner::Limit failed: " + g_osdError);
+    if (limitPositions) {
+        primvar.Limit(srcLast, dstLimit);
+        if (!g_osdError.empty()) fail("PrimvarRefiner::Limit failed: " + g_osdError);
+    } else {
+        // Mode 3: report the level-'level' vertices themselves (plain uniform refinement).
+        std::copy(srcLast, srcLast + limit.size(), dstLimit);
+    }
 
     // For each base face track, level by level, the (u,v) of every vertex of
     // its descendant faces in the base face's chart.  Vertex children keep
@@ -542,8 +550,8 @@ static void run(const char *inPath, const char *outPath) {
     std::vector<double> chkUV, chkPos;
     int notFound = 0;
 
-    if (mode == 2) {
-        uniformLimitCheck(in, chkFace, chkUV, chkPos);
+    if (mode == 2 || mode == 3) {
+        uniformLimitCheck(in, chkFace, chkUV, chkPos, mode == 2);
     } else if (mode == 0 || mode == 1) {
         double t0 = now();
         Evaluator ev;
@@ -635,7 +643,7 @@ static void run(const char *inPath, const char *outPath) {
         w.write(ptype.data(), P); w.write(pdepth.data(), P); w.write(prot.data(), P);
         w.write(preg.data(), P);  w.write(pbnd.data(), P);   w.write(pidx.data(), P);
         w.write(pexact.data(), P);
-    } else if (mode == 2) {
+    } else if (mode == 2 || mode == 3) {
         w.write(chkFace.data(), chkFace.size());
         w.write(chkUV.data(), chkUV.size());
         w.write(chkPos.data(), chkPos.size());
