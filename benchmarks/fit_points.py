@@ -244,7 +244,7 @@ def main() -> None:
         np.savez(init_path, vertices=v0, faces=f0)
         scale = 0.2 if quick else 1.0
         plan = {
-            "lm": {"iterations": 15, "tolerance": 1e-4, "time_limit": 120 * scale},
+            "lm": {"iterations": 40, "tolerance": 0.0, "time_limit": 150 * scale},
             "adam": {"iterations": 200, "tolerance": 0.0, "time_limit": 300 * scale},
             "lbfgs": {"iterations": 60, "tolerance": 0.0, "time_limit": 200 * scale},
         }

@@ -67,6 +67,13 @@ def _convergence(result: FitResult, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     t = [h["seconds"] for h in result.history]
     ax.semilogy(t, [h["rms"] for h in result.history], "o-", label="RMS distance")
+    if all("rms_trimmed" in h for h in result.history):
+        ax.semilogy(
+            t,
+            [h["rms_trimmed"] for h in result.history],
+            "^-",
+            label="RMS of the closest 99 % (stray points left out)",
+        )
     ax.semilogy(t, [h["max"] for h in result.history], "s--", alpha=0.6, label="max distance")
     ax.axhline(
         float(result.metrics["rms"]),

@@ -54,8 +54,10 @@ class FitResult:
         vertices: ``(V, 3)`` fitted control points.
         faces: ``(F, 3)`` control faces.
         surface: the :class:`loopdiff.LoopSurface` of ``faces``.
-        history: one dict per outer iteration: ``iteration, seconds, loss, rms, max`` (distances
-            relative to the bounding-box diagonal, on the fitting subset).
+        history: one dict per control mesh (the initial one, then one per solve):
+            ``iteration`` (solves so far), ``seconds`` (when it was produced), ``loss`` (of the
+            solve that produced it), ``rms``, ``rms_trimmed`` (closest 99 % of the points) and
+            ``max`` distances relative to the bounding-box diagonal, on the fitting subset.
         metrics: final metrics on *all* points: ``rms, mean, max, p95, p99`` (relative), the
             diagonal, counts, time, status (``"converged"``, ``"iterations"``, ``"time"``,
             ``"interrupted"``).
@@ -184,6 +186,7 @@ def fit_points(
                         "seconds": t_x,
                         "loss": loss,
                         "rms": rms,
+                        "rms_trimmed": _trimmed_rms(d) / diag,
                         "max": float(d.max() / diag),
                     }
                 )
@@ -265,6 +268,12 @@ def fit_points(
 
         save_fit(result, outdir, points=pts)
     return result
+
+
+def _trimmed_rms(d: np.ndarray, keep: float = 0.99) -> float:
+    """RMS of the closest ``keep`` fraction of the distances: what stray points do not move."""
+    k = max(1, int(keep * len(d)))
+    return float(np.sqrt(np.mean(np.partition(d, k - 1)[:k] ** 2)))
 
 
 def _progress(total: int, enabled: bool):

@@ -55,8 +55,9 @@ METHODS = ("adam", "lbfgs")
 #: (reduction factor, steps) of the default coarse-to-fine schedule.
 DEFAULT_STAGES = ((1, 150),)
 #: A schedule for starts far from the target (an icosphere): coarse levels first, larger steps
-#: (use with ``learning_rate=6e-3``; spot from an icosphere: held-out IoU 0.963 in 220 steps).
-FAR_STAGES = ((4, 60), (2, 60), (1, 100))
+#: (use with ``learning_rate=6e-3``; Spot from an icosphere, 12 views at 256²: held-out IoU
+#: 0.967 in these 390 steps, against 0.972 from the visual hull in 150).
+FAR_STAGES = ((4, 60), (2, 80), (1, 250))
 #: Steps over which Adam's rate ramps up at the start of every stage.
 _WARMUP = 15
 
