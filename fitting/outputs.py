@@ -15,7 +15,35 @@ from loopdiff.io import save_json
 if TYPE_CHECKING:
     from .points import FitResult
 
-__all__ = ["save_fit"]
+__all__ = ["save_fit", "save_fit_meshes"]
+
+
+def save_fit_meshes(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    surface: loopdiff.LoopSurface,
+    metrics: dict,
+    history: list,
+    out: Path,
+    level: int,
+) -> tuple[dict[str, Path], torch.Tensor, torch.Tensor]:
+    """``control.obj``/``.ply``, ``limit.ply`` (level-``level`` limit tessellation with exact
+    normals) and ``metrics.json`` (metrics and history) of any fit, each written atomically.
+
+    Returns the paths written and the limit tessellation ``(points (P, 3), triangles (T, 3))``.
+    """
+    written: dict[str, Path] = {}
+    control = loopdiff.to_trimesh(vertices, faces)
+    written["control.obj"] = loopdiff.save_mesh(control, out / "control.obj")
+    written["control.ply"] = loopdiff.save_mesh(control, out / "control.ply")
+    pts, tris, nrm = surface.tessellate(torch.from_numpy(vertices), level, return_normals=True)
+    written["limit.ply"] = loopdiff.save_mesh(
+        loopdiff.to_trimesh(pts, tris, nrm), out / "limit.ply"
+    )
+    written["metrics.json"] = save_json(
+        {"metrics": metrics, "history": history}, out / "metrics.json"
+    )
+    return written, pts, tris
 
 
 def save_fit(
@@ -31,17 +59,8 @@ def save_fit(
     matplotlib, ``convergence.png`` and ``error.png`` (the limit surface coloured by the distance
     of the nearest data points, relative to the bounding-box diagonal)."""
     out = Path(outdir)
-    written: dict[str, Path] = {}
-    control = loopdiff.to_trimesh(result.vertices, result.faces)
-    written["control.obj"] = loopdiff.save_mesh(control, out / "control.obj")
-    written["control.ply"] = loopdiff.save_mesh(control, out / "control.ply")
-    x = torch.from_numpy(result.vertices)
-    pts, tris, nrm = result.surface.tessellate(x, level, return_normals=True)
-    written["limit.ply"] = loopdiff.save_mesh(
-        loopdiff.to_trimesh(pts, tris, nrm), out / "limit.ply"
-    )
-    written["metrics.json"] = save_json(
-        {"metrics": result.metrics, "history": result.history}, out / "metrics.json"
+    written, pts, tris = save_fit_meshes(
+        result.vertices, result.faces, result.surface, result.metrics, result.history, out, level
     )
     if not pictures:
         return written

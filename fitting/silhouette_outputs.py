@@ -10,9 +10,7 @@ import numpy as np
 import torch
 from kornia.geometry.camera import PinholeCamera
 
-import loopdiff
-from loopdiff.io import save_json
-
+from .outputs import save_fit_meshes
 from .raster import hard_silhouettes
 
 if TYPE_CHECKING:
@@ -45,17 +43,8 @@ def save_silhouette_fit(
     normals), ``metrics.json`` (metrics and history) and, with matplotlib, ``overlays.png``
     (target vs fitted silhouette per view) and ``convergence.png`` (loss and IoU per step)."""
     out = Path(outdir)
-    written: dict[str, Path] = {}
-    control = loopdiff.to_trimesh(result.vertices, result.faces)
-    written["control.obj"] = loopdiff.save_mesh(control, out / "control.obj")
-    written["control.ply"] = loopdiff.save_mesh(control, out / "control.ply")
-    x = torch.from_numpy(result.vertices)
-    pts, tris, nrm = result.surface.tessellate(x, level, return_normals=True)
-    written["limit.ply"] = loopdiff.save_mesh(
-        loopdiff.to_trimesh(pts, tris, nrm), out / "limit.ply"
-    )
-    written["metrics.json"] = save_json(
-        {"metrics": result.metrics, "history": result.history}, out / "metrics.json"
+    written, pts, tris = save_fit_meshes(
+        result.vertices, result.faces, result.surface, result.metrics, result.history, out, level
     )
     if not pictures:
         return written

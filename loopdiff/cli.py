@@ -641,7 +641,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description=(
             "Exact Loop subdivision limit surfaces: inspect control meshes, tessellate and "
-            "evaluate their limit surfaces, fit them to point clouds."
+            "evaluate their limit surfaces, fit them to point clouds and multi-view silhouettes."
         ),
         epilog=(
             "exit status: 0 ok, 2 bad input (missing file, invalid mesh, bad parameters), "
