@@ -244,6 +244,30 @@ def _chamfer(a_v, a_f, b_v, b_f, n: int = 30_000) -> tuple[float, float]:
     return float(cKDTree(b).query(a)[0].mean()), float(cKDTree(a).query(b)[0].mean())
 
 
+def _error_depth(v, f, fit_v, fit_f, masks, cameras) -> dict[str, float]:
+    """Where the error sits: truth → fit distance against the depth of each true point below the
+    visual hull of the training masks (no silhouette sees a point deep below it)."""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from fitting.visual_hull import visual_hull_mesh
+
+    a, _ = trimesh.sample.sample_surface(trimesh.Trimesh(v, f, process=False), 30_000, seed=0)
+    b, _ = trimesh.sample.sample_surface(
+        trimesh.Trimesh(fit_v, fit_f, process=False), 60_000, seed=1
+    )
+    err = cKDTree(b).query(a)[0]
+    hv, hf = visual_hull_mesh(masks, cameras, faces=20_000, resolution=160)
+    hull, _ = trimesh.sample.sample_surface(trimesh.Trimesh(hv, hf, process=False), 100_000, seed=2)
+    depth = cKDTree(hull).query(a)[0]
+    top = err > np.quantile(err, 0.95)
+    return {
+        "error_depth_correlation": float(np.corrcoef(err, depth)[0, 1]),
+        "top5_error_share_deeper_than_1pct": float(np.mean(depth[top] > 0.01)),
+        "all_points_share_deeper_than_1pct": float(np.mean(depth > 0.01)),
+    }
+
+
 def fit_table(quick: bool = False) -> list[dict[str, object]]:
     """Fit 12 training views (256², Fibonacci sphere), score 12 held-out views (rotated lattice)."""
     from fitting.cameras import camera_sphere
@@ -274,6 +298,7 @@ def fit_table(quick: bool = False) -> list[dict[str, object]]:
         pts, tris = res.surface.tessellate(torch.from_numpy(res.vertices), 2)
         scores = iou(hard_silhouettes(pts, tris, held), hard_silhouettes(vt, ft, held))
         to_fit, to_truth = _chamfer(v, f, pts.numpy(), tris.numpy())
+        where = _error_depth(v, f, pts.numpy(), tris.numpy(), masks, train)
         row = {
             "mesh": name,
             "init": init or "visual_hull",
@@ -287,6 +312,7 @@ def fit_table(quick: bool = False) -> list[dict[str, object]]:
             "chamfer_truth_to_fit": to_fit,
             "chamfer_fit_to_truth": to_truth,
             "chamfer_symmetric": 0.5 * (to_fit + to_truth),
+            **where,
         }
         rows.append(row)
         print(
@@ -295,7 +321,8 @@ def fit_table(quick: bool = False) -> list[dict[str, object]]:
             f"train IoU {res.metrics['iou']:.4f} "
             f"| held-out {row['held_out_iou_mean']:.4f} (min {row['held_out_iou_min']:.4f}) "
             f"| Chamfer {row['chamfer_symmetric']:.4f} (truth→fit {to_fit:.4f}, "
-            f"fit→truth {to_truth:.4f}) of the diagonal",
+            f"fit→truth {to_truth:.4f}) of the diagonal | corr(error, depth below the visual "
+            f"hull) {where['error_depth_correlation']:.2f}",
             flush=True,
         )
     return rows
