@@ -58,6 +58,8 @@ DEFAULT_STAGES = ((1, 150),)
 #: (use with ``learning_rate=6e-3``; Spot from an icosphere, 12 views at 256²: held-out IoU
 #: 0.967 in these 390 steps, against 0.972 from the visual hull in 150).
 FAR_STAGES = ((4, 60), (2, 80), (1, 250))
+#: Training-view IoU of the start above which the near schedule is used by default.
+_NEAR_IOU = 0.9
 #: Steps over which Adam's rate ramps up at the start of every stage.
 _WARMUP = 15
 
@@ -240,9 +242,9 @@ def fit_silhouettes(
     faces: int = 1280,
     level: int = 1,
     method: str = "adam",
-    stages: Sequence[tuple[int, int]] = DEFAULT_STAGES,
+    stages: Sequence[tuple[int, int]] | None = None,
     weights: SilhouetteWeights | None = None,
-    learning_rate: float = 1e-3,
+    learning_rate: float | None = None,
     sigma: tuple[float, float] = (4.0, 0.5),
     subdivide_before: Sequence[int] = (),
     eval_every: int = 25,
@@ -264,10 +266,12 @@ def fit_silhouettes(
         faces: face count of the automatic initial mesh.
         level: tessellation level rendered (``4**level`` triangles per control face).
         method: ``"adam"`` (default) or ``"lbfgs"``.
-        stages: ``(reduction, steps)`` per stage, coarse to fine (reduction 1: full size); the
-            default suits the visual-hull start, :data:`FAR_STAGES` an icosphere.
+        stages: ``(reduction, steps)`` per stage, coarse to fine (reduction 1: full size).
+            Default: :data:`DEFAULT_STAGES` when the start already has a training IoU of at
+            least 0.9 (the visual hull), else :data:`FAR_STAGES` (an icosphere).
         weights: :class:`SilhouetteWeights`.
-        learning_rate: Adam's step relative to the object's size (the visual hull's cube).
+        learning_rate: Adam's step relative to the object's size (the visual hull's cube);
+            default 1e-3 for near starts, 6e-3 for far ones (see ``stages``).
         sigma: softness σ (pixels² of each stage's grid) at the start and end of every stage.
         subdivide_before: stage indices before which the control mesh is Loop-subdivided.
         eval_every: steps between hard-IoU evaluations (training views, full size).
@@ -287,7 +291,7 @@ def fit_silhouettes(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if not stages or any(int(r) < 1 or int(s) < 0 for r, s in stages):
+    if stages is not None and (not stages or any(int(r) < 1 or int(s) < 0 for r, s in stages)):
         raise ValueError(f"stages must be (reduction >= 1, steps >= 0) pairs, got {stages!r}")
     weights = weights or SilhouetteWeights()
     target = load_masks(masks)
@@ -308,6 +312,10 @@ def fit_silhouettes(
         v0, f0 = ck["vertices"], ck["faces"]
         history = json.loads(str(ck["history"]))
         done_steps = int(ck["steps"])
+        if "schedule" in ck.files:  # continue with the schedule the fit started with
+            saved = json.loads(str(ck["schedule"]))
+            stages = stages if stages is not None else [tuple(x) for x in saved["stages"]]
+            learning_rate = learning_rate if learning_rate is not None else saved["learning_rate"]
     else:
         v0, f0 = _initial(init, target, cameras, faces)
     check_in_front(cameras, torch.from_numpy(np.asarray(v0, dtype=np.float64)))
@@ -315,7 +323,18 @@ def fit_silhouettes(
 
     _, half = scene_bounds(target, cameras)
     size = 2.0 * half
+    if stages is None or learning_rate is None:
+        # Near starts (the visual hull) want small full-size steps; far ones (an icosphere)
+        # the coarse-to-fine schedule with larger steps.  Decided by the start's IoU.
+        with torch.no_grad():
+            s0 = LoopSurface(np.asarray(f0, dtype=np.int64))
+            p0, t0_ = s0.tessellate(torch.from_numpy(np.asarray(v0, dtype=np.float64)), 1)
+            start_iou = float(iou(hard_silhouettes(p0, t0_, cameras), target >= 0.5).mean())
+        near = start_iou >= _NEAR_IOU
+        stages = stages if stages is not None else (DEFAULT_STAGES if near else FAR_STAGES)
+        learning_rate = learning_rate if learning_rate is not None else (1e-3 if near else 6e-3)
 
+    schedule = {"stages": [list(map(int, st)) for st in stages], "learning_rate": learning_rate}
     pyramid = mask_pyramid(target, max(int(np.log2(max(r for r, _ in stages))), 0))
     levels = {1 << k: p for k, p in enumerate(pyramid)}
 
@@ -410,7 +429,7 @@ def fit_silhouettes(
                 if bar is not None:
                     bar.update(1)
                 if outdir is not None and step % checkpoint_every == 0:
-                    _checkpoint(Path(outdir), best[1], best[2], history, step)
+                    _checkpoint(Path(outdir), best[1], best[2], history, step, schedule)
                 if time_limit is not None and time.perf_counter() - t0 > time_limit:
                     status = "time"
                     raise _Stop
@@ -448,7 +467,7 @@ def fit_silhouettes(
     }
     result = SilhouetteResult(v_best, f_best, surf_best, history, metrics, method)
     if outdir is not None:
-        _checkpoint(Path(outdir), v_best, f_best, history, step)
+        _checkpoint(Path(outdir), v_best, f_best, history, step, schedule)
         from .silhouette_outputs import save_silhouette_fit
 
         save_silhouette_fit(result, outdir, target, cameras)
@@ -521,13 +540,22 @@ def _checkpoint(
     faces: np.ndarray,
     history: list[dict[str, float]],
     steps: int,
+    schedule: dict[str, Any],
 ) -> None:
-    """``checkpoint.npz`` (vertices, faces, history, steps done) and ``control.obj``, atomic."""
+    """``checkpoint.npz`` (vertices, faces, history, steps done, the schedule) and
+    ``control.obj``, written atomically."""
     outdir.mkdir(parents=True, exist_ok=True)
 
     def write(tmp: str) -> None:
         with open(tmp, "wb") as fh:
-            np.savez(fh, vertices=vertices, faces=faces, history=json.dumps(history), steps=steps)
+            np.savez(
+                fh,
+                vertices=vertices,
+                faces=faces,
+                history=json.dumps(history),
+                steps=steps,
+                schedule=json.dumps(schedule),
+            )
 
     loopdiff.io.write_atomic(outdir / "checkpoint.npz", write)
     loopdiff.save_mesh(loopdiff.to_trimesh(vertices, faces), outdir / "control.obj")

@@ -813,8 +813,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--init", metavar="MESH", help="initial control mesh instead of the visual hull")
-    # --faces and --stages default to fit_silhouettes' own defaults (they are being tuned there),
-    # so they are only passed on when given.
+    # --faces and --stages default to fit_silhouettes' own defaults (the schedule is chosen from
+    # how close the start is), so they are only passed on when given.
     g.add_argument(
         "--faces",
         type=int,
@@ -829,7 +829,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=argparse.SUPPRESS,
         metavar="R:N,...",
         help="coarse to fine, N steps on the masks reduced R times per stage, e.g. "
-        "'4:60,2:60,1:50' (default: fitting.silhouettes.DEFAULT_STAGES)",
+        "'4:60,2:80,1:250' (default: '1:150' when the start is close, as the visual hull is, "
+        "else '4:60,2:80,1:250')",
     )
     p.add_argument(
         "--time-limit", type=float, metavar="S", help="stop after S seconds (keeps the best mesh)"

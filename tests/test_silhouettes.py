@@ -138,3 +138,18 @@ def test_interrupt_keeps_the_best_mesh_on_disk(sphere_views, tmp_path, monkeypat
     assert np.array_equal(saved["vertices"], res.vertices)
     for name in ("control.obj", "limit.ply", "metrics.json", "overlays.png", "convergence.png"):
         assert (tmp_path / name).stat().st_size > 0, name
+
+
+def test_default_schedule_follows_how_close_the_start_is(sphere_views, monkeypatch):
+    truth, faces, cams, masks = sphere_views
+    from fitting import silhouettes as module
+
+    monkeypatch.setattr(module, "FAR_STAGES", ((2, 4), (1, 3)))
+    monkeypatch.setattr(module, "DEFAULT_STAGES", ((1, 5),))
+    far = trimesh.creation.icosphere(subdivisions=2)
+    res = fitting.fit_silhouettes(
+        masks, cams, init=(np.asarray(far.vertices) * 0.6, np.asarray(far.faces))
+    )
+    assert [h["stage"] for h in res.history] == [0] * 4 + [1] * 3
+    near = fitting.fit_silhouettes(masks, cams)  # the visual hull: already close
+    assert [h["stage"] for h in near.history] == [0] * 5
