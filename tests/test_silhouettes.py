@@ -141,7 +141,7 @@ def test_interrupt_keeps_the_best_mesh_on_disk(sphere_views, tmp_path, monkeypat
 
 
 def test_default_schedule_follows_how_close_the_start_is(sphere_views, monkeypatch):
-    truth, faces, cams, masks = sphere_views
+    _, _, cams, masks = sphere_views
     from fitting import silhouettes as module
 
     monkeypatch.setattr(module, "FAR_STAGES", ((2, 4), (1, 3)))
