@@ -130,7 +130,12 @@ def _surface(path: str, verts: np.ndarray, faces: np.ndarray) -> Any:
     try:
         return LoopSurface(faces, num_vertices=len(verts))
     except ValueError as exc:  # TopologyError and friends are ValueErrors
-        raise InputError(path, str(exc)) from exc
+        from .errors import TopologyError, UnsupportedTopologyError
+
+        hint = ""
+        if isinstance(exc, TopologyError) and not isinstance(exc, UnsupportedTopologyError):
+            hint = f" (`{PROG} repair {path} -o FIXED.obj` makes a mesh manifold and oriented)"
+        raise InputError(path, f"{exc}{hint}") from exc
 
 
 def _edge_counts(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:
