@@ -203,6 +203,14 @@ def cmd_info(args: argparse.Namespace, out: _Output) -> int:
     say(f"boundary edges: {stats['boundary_edges']} (in {stats['boundary_loops']} loops)")
     say(f"non-manifold edges: {stats['non_manifold_edges']}")
     say(f"faces with >= 2 extraordinary vertices (isolated): {stats['multi_extraordinary_faces']}")
+    if _open_manifold(verts, faces):
+        from .creases import tag_creases
+
+        # What loopdiff.tag_creases would mark as sharp (CAD feature lines): a hint, not a tag.
+        sharp, _ = tag_creases(verts, faces, 30.0)
+        say(
+            f"crease candidates (dihedral angle > 30 deg, loopdiff.tag_creases): {len(sharp)} edges"
+        )
     try:
         _surface(args.mesh, verts, faces)
     except InputError as exc:

@@ -104,6 +104,20 @@ def test_info_non_manifold_and_missing(tmp_path: Path) -> None:
     assert not (tmp_path / "out.ply").exists()
 
 
+def test_info_counts_crease_candidates_and_suggests_repair(tmp_path: Path) -> None:
+    fandisk, teapot = MESH_DIR / "fandisk.obj", MESH_DIR / "teapot.obj"
+    if not (fandisk.exists() and teapot.exists()):
+        pytest.skip(f"{MESH_DIR} not found (see ../shared/data)")
+    res = run("info", fandisk, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "crease candidates (dihedral angle > 30 deg, loopdiff.tag_creases): 722 edges" in (
+        res.stdout
+    )
+    res = run("tessellate", teapot, "--level", "1", "-o", "t.ply", cwd=tmp_path)
+    assert res.returncode == 2
+    assert "loopdiff repair" in res.stderr and not (tmp_path / "t.ply").exists()
+
+
 def test_tessellate_and_evaluate(ico: Path) -> None:
     tmp = ico.parent
     level = 2
