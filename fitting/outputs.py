@@ -15,7 +15,17 @@ from loopdiff.io import save_json
 if TYPE_CHECKING:
     from .points import FitResult
 
-__all__ = ["save_fit", "save_fit_meshes"]
+__all__ = ["headless_matplotlib", "save_fit", "save_fit_meshes"]
+
+
+def headless_matplotlib() -> bool:
+    """Select matplotlib's file-only Agg backend; False when matplotlib (optional) is absent."""
+    try:
+        import matplotlib
+    except ImportError:
+        return False
+    matplotlib.use("Agg")
+    return True
 
 
 def save_fit_meshes(
@@ -62,13 +72,7 @@ def save_fit(
     written, pts, tris = save_fit_meshes(
         result.vertices, result.faces, result.surface, result.metrics, result.history, out, level
     )
-    if not pictures:
-        return written
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-    except ImportError:  # pictures are optional
+    if not pictures or not headless_matplotlib():
         return written
     written["convergence.png"] = _convergence(result, out / "convergence.png")
     if points is not None and result.distances is not None:

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from kornia.geometry.camera import PinholeCamera
 
-from .outputs import save_fit_meshes
+from .outputs import headless_matplotlib, save_fit_meshes
 from .raster import hard_silhouettes
 
 if TYPE_CHECKING:
@@ -46,15 +46,10 @@ def save_silhouette_fit(
     written, pts, tris = save_fit_meshes(
         result.vertices, result.faces, result.surface, result.metrics, result.history, out, level
     )
-    if not pictures:
+    if not pictures or not headless_matplotlib():
         return written
-    try:
-        import matplotlib
+    import matplotlib.pyplot as plt
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # pictures are optional
-        return written
     from loopdiff.plot import save_figure
 
     hard = hard_silhouettes(pts, tris, cameras).numpy()
