@@ -166,14 +166,8 @@ def basis_width(surf: LoopSurface) -> int:
     """Most nonzeros of any row of :meth:`LoopSurface.basis` on this mesh (one probe point per
     leaf patch, at its centre), rounded up to a multiple of 4: a fixed padded width keeps the
     shapes of compiled solvers constant across outer iterations."""
-    lay = surf.layout
-    face = np.repeat(np.arange(surf.num_faces), np.where(lay.face_isolated, 4, 1))
-    # one point inside each of the four sub-faces of isolated faces, the centroid otherwise
-    sub = np.concatenate([np.arange(4) if iso else [4] for iso in lay.face_isolated])
-    probes = np.array(
-        [[1 / 6, 1 / 6], [2 / 3, 1 / 6], [1 / 6, 2 / 3], [1 / 3, 1 / 3], [1 / 3, 1 / 3]]
-    )
-    w = surf.basis(torch.from_numpy(face), torch.from_numpy(probes[sub]))
+    face, uv = surf.layout.leaf_probes()
+    w = surf.basis(torch.from_numpy(face), torch.from_numpy(uv))
     counts = np.bincount(w.coalesce().indices()[0].numpy(), minlength=len(face))
     return -(-int(counts.max()) // 4) * 4 + 4  # a margin: rows vary a little inside a patch
 

@@ -18,8 +18,11 @@ import torch
 from torch import nn
 
 from . import rules
+from .creases import SharpnessTags
 from .errors import ParameterError
 from .evaluate import GroupTables, group_tables, inverse_permutation, leaf_weights
+from .feature_eval import PowerTables, feature_group, power_weights
+from .feature_layout import build_feature_layout
 from .patches import PatchLayout
 from .refine import ring_masks
 from .sparse import SparseMatrix, apply_sparse
@@ -109,10 +112,22 @@ class LoopSurface(nn.Module):
         torch.Size([2, 3])
     """
 
-    def __init__(self, faces: object, num_vertices: int | None = None) -> None:
+    def __init__(
+        self,
+        faces: object,
+        num_vertices: int | None = None,
+        *,
+        creases: tuple[object, object] | None = None,
+        corners: tuple[object, object] | None = None,
+        boundary: str = "edge_only",
+    ) -> None:
         super().__init__()
-        self.topology = MeshTopology.from_faces(faces, num_vertices)
-        self.layout = PatchLayout.build(self.topology)
+        self.topology = MeshTopology.from_faces(faces, num_vertices, allow_boundary=True)
+        self.tags = SharpnessTags.from_tags(self.topology, creases, corners, boundary)
+        if self.tags.has_features:
+            self.layout = build_feature_layout(self.tags)
+        else:
+            self.layout = PatchLayout.build(self.topology)
         self._virtual = SparseMatrix(self.layout.virtual)
         self._tables: dict[tuple[torch.dtype, torch.device], _Tables] = {}
         self._limit: SparseMatrix | None = None
@@ -144,7 +159,7 @@ class LoopSurface(nn.Module):
         ev = int(self.extraordinary.sum())
         return (
             f"vertices={self.num_vertices}, faces={self.num_faces}, extraordinary={ev}, "
-            f"isolated_faces={int(self.layout.face_isolated.sum())}"
+            f"refined_faces={int(self.layout.face_refined.sum())}"
         )
 
     # ------------------------------------------------------------------ evaluation
@@ -278,9 +293,32 @@ class LoopSurface(nn.Module):
         """
         x, batched = self._check_vertices(vertices)
         if self._limit is None:
-            self._limit = SparseMatrix(_limit_matrix(self.topology))
+            if self.tags.has_features:
+                self._limit = self._corner_limit_map()
+            else:
+                self._limit = SparseMatrix(_limit_matrix(self.topology))
         out = apply_sparse(self._limit, x)
         return out if batched else out[0]
+
+    def _corner_limit_map(self) -> SparseMatrix:
+        """Limit positions of the control vertices as the surface at a corner of one of their
+        faces (exact: the patch there is its corner's limit stencil); unused vertices fixed."""
+        topo = self.topology
+        nv = topo.num_vertices
+        corner_face = np.full(nv, -1, dtype=np.int64)
+        corner_index = np.zeros(nv, dtype=np.int64)
+        for k in (2, 1, 0):
+            corner_face[topo.faces[:, k]] = np.arange(topo.num_faces)
+            corner_index[topo.faces[:, k]] = k
+        used = np.flatnonzero(corner_face >= 0)
+        uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])[corner_index[used]]
+        w = self.basis(torch.from_numpy(corner_face[used]), torch.from_numpy(uv)).coalesce()
+        idx = w.indices().numpy()
+        unused = np.flatnonzero(corner_face < 0)
+        rows = np.concatenate([used[idx[0]], unused])
+        cols = np.concatenate([idx[1], unused])
+        vals = np.concatenate([w.values().numpy(), np.ones(unused.size)])
+        return SparseMatrix(sp.csr_matrix((vals, (rows, cols)), shape=(nv, nv)))
 
     def tessellation(self, level: int) -> TessellationGrid:
         """Sample parameters and triangles of the ``level`` tessellation (topology only)."""
@@ -317,11 +355,18 @@ class LoopSurface(nn.Module):
         key = (dtype, device)
         if key not in self._tables:
             lay = self.layout
+            groups: list[GroupTables | PowerTables] = [
+                group_tables(int(n), dtype, device)
+                if feat is None
+                else feature_group(feat, dtype, device)  # type: ignore[arg-type]
+                for n, feat in zip(lay.valences, lay.features, strict=True)
+            ]
             self._tables[key] = _Tables(
-                groups=[group_tables(int(n), dtype, device) for n in lay.valences],
+                groups=groups,
                 controls=[torch.from_numpy(c).to(device) for c in lay.controls],
-                face_leaf=torch.from_numpy(lay.face_leaf).to(device),
-                face_isolated=torch.from_numpy(lay.face_isolated).to(device),
+                node_child=torch.from_numpy(lay.node_child).to(device),
+                node_leaf=torch.from_numpy(lay.node_leaf).to(device),
+                max_depth=lay.max_depth,
                 leaf_group=torch.from_numpy(lay.leaf_group).to(device),
                 leaf_row=torch.from_numpy(lay.leaf_row).to(device),
                 leaf_affine=torch.as_tensor(lay.leaf_affine, dtype=dtype, device=device),
@@ -340,11 +385,25 @@ class LoopSurface(nn.Module):
         scaled: bool = False,
     ) -> Iterator[_Chunk]:
         """Weights in local patch coordinates, per patch group, in chunks of points."""
-        leaf = tables.face_leaf[face]
-        if bool(self.layout.face_isolated.any()):
-            u, v = uv[:, 0], uv[:, 1]
+        node = face
+        cur = uv.detach()
+        for _ in range(tables.max_depth):  # walk the quadtree; dyadic steps are exact
+            child = tables.node_child[node]
+            inner = child >= 0
+            if not bool(inner.any()):
+                break
+            u, v = cur[:, 0], cur[:, 1]
             j = torch.where(u + v <= 0.5, 0, torch.where(u >= 0.5, 1, torch.where(v >= 0.5, 2, 3)))
-            leaf = leaf + torch.where(tables.face_isolated[face], j, 0)
+            step = torch.stack(
+                [
+                    torch.where(j == 3, 1 - 2 * u, torch.where(j == 1, 2 * u - 1, 2 * u)),
+                    torch.where(j == 3, 1 - 2 * v, torch.where(j == 2, 2 * v - 1, 2 * v)),
+                ],
+                dim=1,
+            )
+            node = torch.where(inner, child + j, node)
+            cur = torch.where(inner[:, None], step, cur)
+        leaf = tables.node_leaf[node]
         group = tables.leaf_group[leaf]
         for g in torch.unique(group).tolist():
             members = torch.nonzero(group == g).squeeze(1)
@@ -360,7 +419,11 @@ class LoopSurface(nn.Module):
                     else (torch.einsum("pij,pj->pi", aff[:, :, :2], uv_sel) + aff[:, :, 2])
                 )
                 st = torch.clamp(st, min=0.0)
-                w, s = leaf_weights(tables.groups[g], st, rows, scaled)
+                tab = tables.groups[g]
+                if isinstance(tab, PowerTables):
+                    w, s = power_weights(tab, st, rows, scaled)
+                else:
+                    w, s = leaf_weights(tab, st, rows, scaled)
                 yield _Chunk(g, sel, tables.leaf_row[lf], w, s, None if identity else aff[:, :, :2])
 
     def _evaluate(
@@ -498,10 +561,11 @@ class _Chunk:
 
 @dataclass
 class _Tables:
-    groups: list[GroupTables]
+    groups: list[GroupTables | PowerTables]
     controls: list[torch.Tensor]
-    face_leaf: torch.Tensor
-    face_isolated: torch.Tensor
+    node_child: torch.Tensor
+    node_leaf: torch.Tensor
+    max_depth: int
     leaf_group: torch.Tensor
     leaf_row: torch.Tensor
     leaf_affine: torch.Tensor

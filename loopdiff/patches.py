@@ -40,31 +40,67 @@ ROTATIONS: tuple[tuple[np.ndarray, np.ndarray], ...] = (
 
 @dataclass(frozen=True, eq=False)
 class PatchLayout:
-    """Leaf patches of a closed mesh, grouped by kind.
+    """Leaf patches of a mesh, grouped by kind.
+
+    Every face is the root of a small quadtree: node ``f < F`` is face ``f``; an inner node's
+    four children are nodes ``node_child[node] + j`` (sub-face ``j`` in
+    :data:`loopdiff.refine.SUBFACE_MAPS` order); a leaf node has ``node_child = -1`` and its
+    patch is leaf ``node_leaf[node]``.  Closed meshes only ever need depth 1 (isolation);
+    meshes with features also refine until semi-sharp creases have decayed
+    (:mod:`loopdiff.feature_layout`).
 
     Attributes:
         num_vertices: ``V``, control vertices of the user's mesh.
-        virtual: ``(U, V)`` scipy CSR rows of the subdivision matrix defining virtual vertices
-            ``V .. V+U-1`` (empty when no face needs isolation).
-        face_leaf: ``(F,)`` first leaf of each face.
-        face_isolated: ``(F,)`` bool; isolated faces own leaves ``face_leaf + j``, ``j = 0..3``
-            in :data:`loopdiff.refine.SUBFACE_MAPS` order.
-        leaf_group: ``(L,)`` group of each leaf: 0 = regular, else index into ``valences``.
+        num_faces: ``F``.
+        virtual: ``(U, V)`` scipy CSR rows of the subdivision matrices defining virtual
+            vertices ``V .. V+U-1`` (empty when no face needs refining).
+        node_child: ``(N,)`` first child node, ``-1`` for leaves.
+        node_leaf: ``(N,)`` leaf of each leaf node, ``-1`` for inner nodes.
+        leaf_face: ``(L,)`` control face of each leaf.
+        leaf_group: ``(L,)`` group of each leaf.
         leaf_row: ``(L,)`` row of the leaf in its group's control table.
-        leaf_affine: ``(L, 2, 3)`` ``[A | c]`` with ``st = A @ uv + c``.
-        valences: ``(G,)`` valence of each group (``valences[0] = 6``, the regular group).
+        leaf_affine: ``(L, 2, 3)`` ``[A | c]`` with ``st = A @ uv + c`` (``uv`` of the face).
+        valences: ``(G,)`` valence of each smooth group (``valences[0] = 6``, the regular
+            group); ``-1`` for feature groups.
+        features: ``(G,)`` per group None (smooth, :mod:`loopdiff.eigen` tables by valence) or
+            the :mod:`loopdiff.feature_tables` patch of a feature group.
         controls: per group, ``(L_g, K_g)`` control vertex ids into ``[X; X_virtual]``.
     """
 
     num_vertices: int
+    num_faces: int
     virtual: sp.csr_matrix
-    face_leaf: np.ndarray
-    face_isolated: np.ndarray
+    node_child: np.ndarray
+    node_leaf: np.ndarray
+    leaf_face: np.ndarray
     leaf_group: np.ndarray
     leaf_row: np.ndarray
     leaf_affine: np.ndarray
     valences: np.ndarray
+    features: tuple[object | None, ...]
     controls: tuple[np.ndarray, ...]
+
+    @property
+    def max_depth(self) -> int:
+        """Depth of the deepest leaf (0 when every face is one patch)."""
+        depth = np.zeros(self.node_child.size, dtype=np.int64)
+        inner = np.flatnonzero(self.node_child >= 0)
+        for node in inner:  # parents come before their children
+            depth[self.node_child[node] : self.node_child[node] + 4] = depth[node] + 1
+        return int(depth.max()) if depth.size else 0
+
+    @property
+    def face_refined(self) -> np.ndarray:
+        """``(F,)`` bool: faces evaluated through refined sub-patches."""
+        return self.node_child[: self.num_faces] >= 0
+
+    def leaf_probes(self) -> tuple[np.ndarray, np.ndarray]:
+        """One parameter inside each leaf: ``(face (L,), uv (L, 2))`` (the leaf's centroid)."""
+        a = self.leaf_affine[:, :, :2]
+        c = self.leaf_affine[:, :, 2]
+        centre = np.full((a.shape[0], 2), 1.0 / 3.0)
+        uv = np.linalg.solve(a, (centre - c)[:, :, None])[:, :, 0]
+        return self.leaf_face.copy(), uv
 
     @classmethod
     def build(cls, topo: MeshTopology) -> PatchLayout:
@@ -155,15 +191,26 @@ class PatchLayout:
                 neg = ring < 0
                 ring[neg] = nv + np.searchsorted(used, -1 - ring[neg])
         affine = np.concatenate([a, c[:, :, None]], axis=2)
+        # Quadtree: isolated faces get four leaf children, in sub-face order.
+        node_child = np.full(nf + 4 * iso.size, -1, dtype=np.int64)
+        node_child[iso] = nf + 4 * np.arange(iso.size)
+        node_leaf = np.full(node_child.size, -1, dtype=np.int64)
+        node_leaf[direct] = face_leaf[direct]
+        if iso.size:
+            kids = (nf + 4 * np.arange(iso.size)[:, None] + np.arange(4)[None, :]).reshape(-1)
+            node_leaf[kids] = (face_leaf[iso][:, None] + np.arange(4)[None, :]).reshape(-1)
         return cls(
             num_vertices=nv,
+            num_faces=nf,
             virtual=virtual.tocsr(),
-            face_leaf=face_leaf,
-            face_isolated=isolated,
+            node_child=node_child,
+            node_leaf=node_leaf,
+            leaf_face=face,
             leaf_group=group,
             leaf_row=leaf_row,
             leaf_affine=affine,
             valences=valences.astype(np.int64),
+            features=(None,) * valences.size,
             controls=tuple(rings),
         )
 

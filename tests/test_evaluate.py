@@ -136,7 +136,7 @@ def test_dyadic_points_match_subdivision_oracle(name):
 def test_faces_with_several_extraordinary_vertices_are_isolated_exactly():
     v, f = tetrahedron()
     surf = loopdiff.LoopSurface(f)
-    assert surf.layout.face_isolated.all()
+    assert surf.layout.face_refined.all()
     pts = _dyadic_points(len(f), 4, 200, seed=5)
     pos, nrm = dyadic_limit(v, f, pts, 4)
     face = torch.tensor([p[0] for p in pts])

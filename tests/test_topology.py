@@ -488,11 +488,12 @@ def test_inconsistent_orientation_names_the_flipped_face(build):
     assert re.search(r"faces?\b[^.;]*\b3\b", msg), msg
 
 
-def test_boundary_is_unsupported_and_names_a_boundary_edge(build):
+def test_closed_topology_rejects_a_boundary_and_names_a_boundary_edge():
+    """``MeshTopology`` is closed-only unless asked; ``LoopSurface`` evaluates open meshes."""
     _, f = octahedron()
     removed = f[2]
     with pytest.raises(UnsupportedTopologyError) as info:
-        build(np.delete(f, 2, axis=0))
+        MeshTopology.from_faces(np.delete(f, 2, axis=0))
     msg = str(info.value)
     assert "boundar" in msg, msg
     assert any(names_edge(msg, int(removed[i]), int(removed[(i + 1) % 3])) for i in range(3)), msg
@@ -604,7 +605,10 @@ def corrupt(kind: str, faces: np.ndarray, nv: int, fi: int, vi: int):
 def test_corrupted_mesh_raises_the_error_of_its_corruption(seed, flips, kind, pick, vi):
     v, f = random_closed_mesh(seed, flips, subdivisions=1)
     faces, nv, expected, message_ok = corrupt(kind, f, len(v), pick % len(f), vi)
-    for construct in BUILDERS.values():
+    for name, construct in BUILDERS.items():
+        if kind == "delete" and name == "surface":
+            construct(faces, nv)  # an open mesh: evaluated, not rejected
+            continue
         with pytest.raises(TopologyError) as info:
             construct(faces, nv)
         err = info.value
