@@ -385,46 +385,51 @@ class LoopSurface(nn.Module):
         scaled: bool = False,
     ) -> Iterator[_Chunk]:
         """Weights in local patch coordinates, per patch group, in chunks of points."""
-        node = face
-        cur = uv.detach()
-        for _ in range(tables.max_depth):  # walk the quadtree; dyadic steps are exact
-            child = tables.node_child[node]
-            inner = child >= 0
-            if not bool(inner.any()):
-                break
+        # Walk the quadtree, only for points on refined faces; the dyadic steps are exact.
+        node = face.clone()
+        active = torch.nonzero(tables.node_child[node] >= 0).squeeze(1)
+        cur = uv.detach()[active]
+        while active.numel():
             u, v = cur[:, 0], cur[:, 1]
             j = torch.where(u + v <= 0.5, 0, torch.where(u >= 0.5, 1, torch.where(v >= 0.5, 2, 3)))
-            step = torch.stack(
+            cur = torch.stack(
                 [
                     torch.where(j == 3, 1 - 2 * u, torch.where(j == 1, 2 * u - 1, 2 * u)),
                     torch.where(j == 3, 1 - 2 * v, torch.where(j == 2, 2 * v - 1, 2 * v)),
                 ],
                 dim=1,
             )
-            node = torch.where(inner, child + j, node)
-            cur = torch.where(inner[:, None], step, cur)
+            node[active] = tables.node_child[node[active]] + j
+            deeper = tables.node_child[node[active]] >= 0
+            active, cur = active[deeper], cur[deeper]
         leaf = tables.node_leaf[node]
         group = tables.leaf_group[leaf]
-        for g in torch.unique(group).tolist():
-            members = torch.nonzero(group == g).squeeze(1)
+        # Leaves whose local coordinates are the face's own (most of them) skip the affine map
+        # and the chain rule, so they are taken apart from the rest of their group.
+        split = 2 * group + (~tables.leaf_identity[leaf]).to(group.dtype)
+        order = torch.argsort(split, stable=True)
+        keys, counts = torch.unique_consecutive(split[order], return_counts=True)
+        offsets = [0, *torch.cumsum(counts, 0).tolist()]
+        for i, key in enumerate(keys.tolist()):
+            g, identity = key // 2, key % 2 == 0
+            members = order[offsets[i] : offsets[i + 1]]
             for start in range(0, members.numel(), _CHUNK):
                 sel = members[start : start + _CHUNK]
                 lf = leaf[sel]
-                aff = tables.leaf_affine[lf]  # (P, 2, 3)
-                identity = bool(tables.leaf_identity[lf].all())
                 uv_sel = uv[sel]
-                st = (
-                    uv_sel
-                    if identity
-                    else (torch.einsum("pij,pj->pi", aff[:, :, :2], uv_sel) + aff[:, :, 2])
-                )
+                if identity:
+                    st, jac = uv_sel, None
+                else:
+                    aff = tables.leaf_affine[lf]  # (P, 2, 3)
+                    st = torch.einsum("pij,pj->pi", aff[:, :, :2], uv_sel) + aff[:, :, 2]
+                    jac = aff[:, :, :2]
                 st = torch.clamp(st, min=0.0)
                 tab = tables.groups[g]
                 if isinstance(tab, PowerTables):
                     w, s = power_weights(tab, st, rows, scaled)
                 else:
                     w, s = leaf_weights(tab, st, rows, scaled)
-                yield _Chunk(g, sel, tables.leaf_row[lf], w, s, None if identity else aff[:, :, :2])
+                yield _Chunk(g, sel, tables.leaf_row[lf], w, s, jac)
 
     def _evaluate(
         self, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor, rows: list[int], normal: bool
