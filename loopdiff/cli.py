@@ -100,6 +100,16 @@ def _existing(path: str, what: str = "file") -> Path:
 # ---------------------------------------------------------------------------------- meshes
 def _load_mesh(path: str, merge: bool, out: _Output) -> tuple[np.ndarray, np.ndarray]:
     """``(vertices, faces)`` of a mesh file; with ``merge`` duplicate positions are merged."""
+    verts, faces, _ = _read_mesh(path, merge, out)
+    return verts, faces
+
+
+def _read_mesh(
+    path: str, merge: bool, out: _Output
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(vertices, faces, renumber)``: ``renumber[i]`` is the merged id of the file's vertex
+    ``i`` with ``merge`` (``None`` without), so that ids in side files (``--creases``) can be
+    carried over."""
     import numpy as np
 
     from .io import load_mesh
@@ -111,24 +121,189 @@ def _load_mesh(path: str, merge: bool, out: _Output) -> tuple[np.ndarray, np.nda
         raise InputError(path, _problem(path, exc)) from exc
     except Exception as exc:  # trimesh raises all sorts of things on corrupt files
         raise InputError(path, f"cannot read mesh: {type(exc).__name__}: {exc}") from exc
-    if merge:
-        import trimesh
+    if not merge:
+        return verts, faces, None
+    import trimesh
+    from scipy.spatial import cKDTree
 
-        mesh = trimesh.Trimesh(verts, faces, process=False)
-        before = len(mesh.vertices)
-        mesh.merge_vertices(merge_tex=True, merge_norm=True)
-        verts = np.asarray(mesh.vertices, dtype=np.float64)
-        faces = np.asarray(mesh.faces, dtype=np.int64)
-        out.detail(f"{path}: merged {before} vertices into {len(verts)}")
-    return verts, faces
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    before = len(mesh.vertices)
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    merged = np.asarray(mesh.vertices, dtype=np.float64)
+    # Each vertex was merged into one at (rounding aside) its own position: the nearest one.
+    renumber = np.asarray(cKDTree(merged).query(verts)[1], dtype=np.int64)
+    out.detail(f"{path}: merged {before} vertices into {len(merged)}")
+    return merged, np.asarray(mesh.faces, dtype=np.int64), renumber
 
 
-def _surface(path: str, verts: np.ndarray, faces: np.ndarray) -> Any:
-    """``LoopSurface`` of the mesh, or InputError naming the file and the topology problem."""
+class _Features:
+    """Sharp features asked for on the command line (``--crease-angle``, ``--creases``,
+    ``--boundary``), turned into ``LoopSurface``'s ``creases=`` and ``boundary=``."""
+
+    def __init__(
+        self,
+        angle: float | None = None,
+        file_edges: np.ndarray | None = None,
+        file_sharpness: np.ndarray | None = None,
+        boundary: str = "edge_only",
+    ) -> None:
+        self.angle = angle
+        self.file_edges = file_edges
+        self.file_sharpness = file_sharpness
+        self.boundary = boundary
+        self.count = 0  # crease edges passed on by the last creases() call
+
+    def creases(self, verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(edges (K, 2), sharpness (K,))``: the angle-tagged edges (infinitely sharp) and the
+        file's, whose sharpness wins where an edge is in both; ``None`` for no creases.  Raises
+        TopologyError (from ``tag_creases``) for a mesh LoopSurface would reject anyway."""
+        import numpy as np
+
+        parts: list[tuple[np.ndarray, np.ndarray]] = []
+        if self.angle is not None:
+            from .creases import tag_creases
+
+            parts.append(tag_creases(verts, faces, self.angle))
+        if self.file_edges is not None and self.file_sharpness is not None:
+            parts.append((self.file_edges, self.file_sharpness))
+        self.count = 0
+        if not parts:
+            return None
+        edges = np.concatenate([np.sort(e, axis=1) for e, _ in parts]).astype(np.int64)
+        sharp = np.concatenate([s for _, s in parts]).astype(np.float64)
+        n = max(len(verts), 1)
+        # Keep the last occurrence of every edge (the file's comes after the angle's).
+        keys = (edges[:, 0] * n + edges[:, 1])[::-1]
+        _, first = np.unique(keys, return_index=True)
+        keep = np.sort(len(keys) - 1 - first)
+        self.count = len(keep)
+        return edges[keep], sharp[keep]
+
+
+def _read_creases(
+    path: str, verts: np.ndarray, faces: np.ndarray, renumber: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(edges (K, 2) int64, sharpness (K,))`` from a text/CSV file of lines ``a b [sharpness]``.
+
+    Comma or whitespace separated, ``#`` comments, one optional header line; sharpness defaults
+    to ``inf`` (``inf`` or >= 10: infinitely sharp, else semi-sharp).  ``a`` and ``b`` are vertex
+    ids of the mesh file (carried over by ``renumber`` when ``--merge`` merged vertices).  Every
+    problem is an InputError naming the file and the line.
+    """
+    import numpy as np
+
+    p = _existing(path, "crease file")
+    n_v = len(verts)
+    n_file = n_v if renumber is None else len(renumber)  # vertex ids as the mesh file has them
+    edges, _ = _edge_counts(faces, n_v)
+    edge_keys = edges[:, 0] * max(n_v, 1) + edges[:, 1]  # sorted (np.unique)
+    rows: list[tuple[int, int, float]] = []
+    seen: dict[tuple[int, int], int] = {}
+    header_seen = False
+    try:
+        text_lines = p.read_text().splitlines()
+    except UnicodeDecodeError as exc:
+        raise InputError(path, "not a text file of crease lines 'a b [sharpness]'") from exc
+    except OSError as exc:
+        raise InputError(path, f"cannot read: {exc.strerror or exc}") from exc
+    for lineno, line in enumerate(text_lines, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        fields = text.replace(",", " ").split()
+        where = f"line {lineno}"
+        if len(fields) not in (2, 3):
+            raise InputError(
+                path,
+                f"{where}: expected 'a b [sharpness]' (2 or 3 columns), got {len(fields)} in "
+                f"{text!r}",
+            )
+        try:
+            a, b = int(fields[0]), int(fields[1])
+        except ValueError:
+            if not rows and not header_seen and not _is_number(fields[0]):
+                header_seen = True
+                continue  # one header line, e.g. "a,b,sharpness"
+            raise InputError(
+                path, f"{where}: vertex ids must be integers, got {fields[0]!r} {fields[1]!r}"
+            ) from None
+        try:
+            sharpness = float(fields[2]) if len(fields) == 3 else float("inf")
+        except ValueError:
+            raise InputError(
+                path, f"{where}: sharpness must be a number (or inf), got {fields[2]!r}"
+            ) from None
+        if np.isnan(sharpness) or sharpness < 0:
+            raise InputError(
+                path, f"{where}: sharpness must be >= 0 (inf: infinitely sharp), got {sharpness}"
+            )
+        for v in (a, b):
+            if not 0 <= v < n_file:
+                raise InputError(path, f"{where}: vertex {v} is not in the mesh (V = {n_file})")
+        if renumber is not None:
+            a_m, b_m = int(renumber[a]), int(renumber[b])
+            if a_m == b_m:
+                raise InputError(
+                    path, f"{where}: vertices {a} and {b} are one vertex after --merge"
+                )
+            a, b = a_m, b_m
+        if a == b:
+            raise InputError(path, f"{where}: ({a}, {b}) is not an edge (same vertex twice)")
+        key = (min(a, b), max(a, b))
+        pos = int(np.searchsorted(edge_keys, key[0] * max(n_v, 1) + key[1]))
+        if pos >= len(edge_keys) or edge_keys[pos] != key[0] * max(n_v, 1) + key[1]:
+            raise InputError(path, f"{where}: ({a}, {b}) is not an edge of the mesh")
+        if key in seen:
+            raise InputError(path, f"{where}: edge {key} is already on line {seen[key]}")
+        seen[key] = lineno
+        rows.append((key[0], key[1], sharpness))
+    if not rows:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
+    return (
+        np.array([r[:2] for r in rows], dtype=np.int64),
+        np.array([r[2] for r in rows], dtype=np.float64),
+    )
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _features(args: argparse.Namespace, out: _Output) -> tuple[np.ndarray, np.ndarray, _Features]:
+    """Load ``args.mesh`` and the sharp-feature options of tessellate / evaluate."""
+    import numpy as np
+
+    angle = args.crease_angle
+    if angle is not None and not (np.isfinite(angle) and 0 <= angle < 180):
+        raise InputError(args.mesh, f"--crease-angle must be in [0, 180) degrees, got {angle}")
+    verts, faces, renumber = _read_mesh(args.mesh, args.merge, out)
+    features = _Features(angle=angle, boundary=args.boundary)
+    if args.creases is not None:
+        features.file_edges, features.file_sharpness = _read_creases(
+            args.creases, verts, faces, renumber
+        )
+        out.detail(f"{args.creases}: {len(features.file_edges)} crease edges")
+    return verts, faces, features
+
+
+def _surface(
+    path: str, verts: np.ndarray, faces: np.ndarray, features: _Features | None = None
+) -> Any:
+    """``LoopSurface`` of the mesh (open or closed, with ``features``' creases and boundary
+    rule), or InputError naming the file and the topology problem."""
     from .module import LoopSurface
 
     try:
-        return LoopSurface(faces, num_vertices=len(verts))
+        if features is None:
+            return LoopSurface(faces, num_vertices=len(verts))
+        creases = features.creases(verts, faces)
+        return LoopSurface(
+            faces, num_vertices=len(verts), creases=creases, boundary=features.boundary
+        )
     except ValueError as exc:  # TopologyError and friends are ValueErrors
         from .errors import TopologyError, UnsupportedTopologyError
 
@@ -214,17 +389,21 @@ def cmd_info(args: argparse.Namespace, out: _Output) -> int:
     try:
         _surface(args.mesh, verts, faces)
     except InputError as exc:
-        note = ""
-        if stats["boundary_edges"] and _open_manifold(verts, faces):
-            note = " (otherwise manifold and consistently oriented)"
-        say(f"valid: no: {exc.problem}{note}")
+        say(f"valid: no: {exc.problem}")
         raise
-    say("valid: yes (closed, manifold, consistently oriented)")
+    say(f"valid: yes ({_validity(stats['boundary_loops'])})")
     return 0
 
 
+def _validity(loops: int) -> str:
+    """What a valid mesh is, for ``valid: yes (...)``: closed, or open with its loop count."""
+    if loops == 0:
+        return "closed, manifold, consistently oriented"
+    return f"open: {loops} boundary loop{'s' if loops != 1 else ''}; manifold, consistently oriented"
+
+
 def _open_manifold(verts: np.ndarray, faces: np.ndarray) -> bool:
-    """Whether the mesh is manifold and consistently oriented when boundaries are allowed."""
+    """Whether the mesh is manifold and consistently oriented (boundaries allowed)."""
     from .topology import MeshTopology
 
     try:
@@ -256,9 +435,19 @@ def cmd_repair(args: argparse.Namespace, out: _Output) -> int:
         raise InputError(args.mesh, "no faces left after repair (every face was degenerate)")
     path = save_mesh(to_trimesh(fixed.vertices, fixed.faces), args.output)
     out.say(f"repaired {args.mesh} -> {path}")
-    out.say(report.summary(examples=10 if out.verbose else 0))
+    # The validity line is the CLI's own, as in `info` (LoopSurface accepts open meshes too).
+    lines = report.summary(examples=10 if out.verbose else 0).splitlines()
+    if lines and lines[-1].startswith("valid:"):
+        lines.pop()
+    try:
+        _surface(str(path), fixed.vertices, fixed.faces)
+        ready, validity = True, f"valid: yes ({_validity(report.boundary_loops)})"
+    except InputError as exc:
+        ready, validity = False, f"valid: no: {exc.problem}"
+    out.say("\n".join([*lines, validity]))
     if args.json is not None:
         data = {"input": str(args.mesh), "output": str(path), **report.to_dict()}
+        data["loop_surface_ready"] = ready
         out.say(f"wrote {save_json(data, args.json)}")
     return 0
 
@@ -280,14 +469,16 @@ def cmd_tessellate(args: argparse.Namespace, out: _Output) -> int:
     suffix = _mesh_suffix(args.output)
     if args.level < 0:
         raise InputError(args.mesh, f"--level must be >= 0, got {args.level}")
-    verts, faces = _load_mesh(args.mesh, args.merge, out)
-    surf = _surface(args.mesh, verts, faces)
+    verts, faces, features = _features(args, out)
+    surf = _surface(args.mesh, verts, faces, features)
     t0 = time.perf_counter()
     pts, tris, nrm = surf.tessellate(torch.from_numpy(verts), args.level, return_normals=True)
     out.detail(f"tessellated in {time.perf_counter() - t0:.3f} s")
     mesh = to_trimesh(pts, tris, nrm if suffix in _NORMAL_FORMATS else None)
     path = save_mesh(mesh, args.output)
     note = "with exact limit normals" if suffix in _NORMAL_FORMATS else "no normals in this format"
+    if features.count:
+        note += f", {features.count} crease edges"
     out.say(f"wrote {path}: {len(pts)} vertices, {len(tris)} faces (level {args.level}, {note})")
     return 0
 
@@ -383,8 +574,8 @@ def cmd_evaluate(args: argparse.Namespace, out: _Output) -> int:
     suffix = Path(args.output).suffix.lower()
     if suffix not in (".csv", ".npz"):
         raise InputError(args.output, "output must end in .csv or .npz")
-    verts, faces = _load_mesh(args.mesh, args.merge, out)
-    surf = _surface(args.mesh, verts, faces)
+    verts, faces, features = _features(args, out)
+    surf = _surface(args.mesh, verts, faces, features)
     face, uv = _read_params(args.params)
     try:
         res = surf.evaluate(

@@ -93,14 +93,31 @@ class LoopSurface(nn.Module):
 
     Args:
         faces: ``(F, 3)`` vertex indices, counter-clockwise seen from outside (numpy, torch or
-            nested lists).  The mesh must be closed, manifold and consistently oriented; every
-            interior vertex needs valence >= 3.  Several connected components are fine.
+            nested lists).  The mesh must be manifold and consistently oriented; it may be
+            open (boundaries) and have several connected components.  Interior vertices need
+            valence >= 3.
         num_vertices: number of control vertices ``V`` (default ``faces.max() + 1``); vertices
             used by no face are allowed and do not influence the surface.
+        creases: optional ``(edges (K, 2) int, sharpness scalar or (K,))``: sharp edges with
+            OpenSubdiv's rules; ``inf`` (or >= 10) is infinitely sharp, a finite value is
+            semi-sharp (sharp rules for that many levels, fractional values blended as in
+            OpenSubdiv).  :func:`loopdiff.tag_creases` finds feature lines by dihedral angle.
+        corners: optional ``(vertices (C,) int, sharpness)``: sharp corner vertices.
+        boundary: ``"edge_only"`` (OpenSubdiv's ``VTX_BOUNDARY_EDGE_ONLY``, the default:
+            boundary edges are infinitely sharp creases, the boundary limit curve is the cubic
+            B-spline of the boundary polygon, a vertex with a single face stays smooth) or
+            ``"edge_and_corner"`` (also interpolate one-face boundary vertices).
+
+    The evaluation is exact everywhere, including arbitrarily close to irregular boundary,
+    crease, corner and dart vertices (:mod:`loopdiff.feature_tables`); at such a vertex itself
+    the position and normal are exact and the parametric derivatives are their limits (which
+    vanish or diverge, clamped to the dtype's range, where the vertex is not regular).
 
     Raises:
-        TopologyError: naming the offending face, edge or vertex.
-        UnsupportedTopologyError: for meshes with boundary (not supported yet).
+        TopologyError: naming the offending face, edge or vertex (non-manifold edges or
+            vertices, inconsistent orientation, bad indices), or a crease/corner that is not an
+            edge/vertex of the mesh.
+        ValueError: negative or NaN sharpness, unknown ``boundary``.
 
     Example:
         >>> import torch, trimesh

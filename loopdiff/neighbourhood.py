@@ -20,6 +20,7 @@ Everything is numpy and topology only.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -64,37 +65,55 @@ class Neighbourhood:
 
 @dataclass(frozen=True)
 class _Level:
+    """One mesh level as plain Python lists: neighbourhoods are built one face at a time, where
+    list indexing is an order of magnitude cheaper than numpy scalar access."""
+
     topology: MeshTopology
     tags: SharpnessTags
-    rule: np.ndarray
+    faces: list[int]  # (3F,) flattened
+    twin: list[int]
+    halfedge_edge: list[int]
+    ring: list[int]
+    ring_offsets: list[int]
+    ring_halfedge: list[int]
+    ring_position: list[int]
+    valence: list[int]
+    boundary_vertex: list[bool]
+    rule: list[int]
+    edge_sharpness: list[float]
+    vertex_sharpness: list[float]
     edge_lookup: dict[tuple[int, int], int]
 
 
-def _sector_faces(topo: MeshTopology, sharp_edge: np.ndarray, h: int) -> int:
-    """Faces around ``origin(h)`` reachable from face ``h // 3`` without crossing a sharp edge.
+def _prev(h: int) -> int:
+    return h - h % 3 + (h + 2) % 3
 
-    Returns ``-1`` for a smooth closed fan (no sharp edge around the vertex).
-    """
-    count = 1
-    cur = h
+
+def _next(h: int) -> int:
+    return h - h % 3 + (h + 1) % 3
+
+
+def _sector_faces(level: _Level, h: int) -> int:
+    """Faces around the origin of ``h`` reachable from face ``h // 3`` without crossing a sharp
+    edge; ``-1`` for a smooth closed fan (no sharp edge around the vertex)."""
+    sharp, twin, hedge = level.edge_sharpness, level.twin, level.halfedge_edge
+    count, cur = 1, h
     while True:  # counter-clockwise: cross edge prev(cur)
-        p = int(topo.prev(np.array(cur)))
-        if sharp_edge[topo.halfedge_edge[p]] or topo.twin[p] < 0:
+        p = _prev(cur)
+        if sharp[hedge[p]] > 0 or twin[p] < 0:
             break
-        cur = int(topo.twin[p])
+        cur = twin[p]
         if cur == h:
             return -1
         count += 1
     cur = h
-    while True:  # clockwise: cross edge cur
-        if sharp_edge[topo.halfedge_edge[cur]] or topo.twin[cur] < 0:
-            break
-        cur = int(topo.next(np.array(topo.twin[cur])))
+    while sharp[hedge[cur]] <= 0 and twin[cur] >= 0:  # clockwise: cross edge cur
+        cur = _next(twin[cur])
         count += 1
     return count
 
 
-def _corner_irregular(level: _Level, sharp_edge: np.ndarray, h: int) -> bool:
+def _corner_irregular(level: _Level, h: int) -> bool:
     """Is the corner ``origin(h)`` of face ``h // 3`` one near which the patch is not polynomial?
 
     Regular corners are those of a regular triangle grid cut along a straight feature line: a
@@ -103,80 +122,91 @@ def _corner_irregular(level: _Level, sharp_edge: np.ndarray, h: int) -> bool:
     there).  :mod:`loopdiff.feature_tables` checks numerically that regular patches are
     polynomial.
     """
-    topo = level.topology
-    v = int(topo.origin(np.array(h)))
-    rule = int(level.rule[v])
+    v = level.faces[h]
+    rule = level.rule[v]
     if rule == VertexRule.SMOOTH:
-        return bool(topo.boundary_vertex[v] or topo.valence[v] != 6)
+        return level.boundary_vertex[v] or level.valence[v] != 6
     if rule != VertexRule.CREASE:
         return True
-    return _sector_faces(topo, sharp_edge, h) != 3
+    return _sector_faces(level, h) != 3
 
 
 def prepare_level(tags: SharpnessTags) -> _Level:
     """Per-level data shared by all neighbourhood queries of that level."""
     topo = tags.topology
     rule, _ = tags.classify()
-    lookup = {(int(a), int(b)): e for e, (a, b) in enumerate(topo.edges)}
-    return _Level(topo, tags, rule, lookup)
+    lookup = {(a, b): e for e, (a, b) in enumerate(topo.edges.tolist())}
+    return _Level(
+        topology=topo,
+        tags=tags,
+        faces=topo.faces.reshape(-1).tolist(),
+        twin=topo.twin.tolist(),
+        halfedge_edge=topo.halfedge_edge.tolist(),
+        ring=topo.ring.tolist(),
+        ring_offsets=topo.ring_offsets.tolist(),
+        ring_halfedge=topo.ring_halfedge.tolist(),
+        ring_position=topo.halfedge_ring_position.tolist(),
+        valence=topo.valence.tolist(),
+        boundary_vertex=topo.boundary_vertex.tolist(),
+        rule=rule.tolist(),
+        edge_sharpness=tags.edge.tolist(),
+        vertex_sharpness=tags.vertex.tolist(),
+        edge_lookup=lookup,
+    )
 
 
 def face_neighbourhood(level: _Level, face: int, rot: int) -> Neighbourhood:
     """Neighbourhood of ``face`` with designated corner ``faces[face, rot]``."""
-    topo, tags = level.topology, level.tags
+    fl = level.faces
     hs = [3 * face + (rot + i) % 3 for i in range(3)]
-    corners = [int(topo.faces[face, (rot + i) % 3]) for i in range(3)]
+    corners = [fl[h] for h in hs]
     local: dict[int, int] = {}
     for c in corners:
         local.setdefault(c, len(local))
     face_set: set[int] = set()
+    rings = []
     for i, c in enumerate(corners):
-        start = int(topo.halfedge_ring_position[hs[i]])
-        ring = topo.one_ring(c)
-        for x in np.roll(ring, -start):
-            local.setdefault(int(x), len(local))
-        lo, hi = topo.ring_offsets[c], topo.ring_offsets[c + 1]
-        out_h = topo.ring_halfedge[lo:hi]
-        face_set.update(int(x) for x in out_h[out_h >= 0] // 3)
+        lo, hi = level.ring_offsets[c], level.ring_offsets[c + 1]
+        ring = level.ring[lo:hi]
+        rings.append(ring)
+        start = level.ring_position[hs[i]]
+        for x in ring[start:] + ring[:start]:
+            local.setdefault(x, len(local))
+        face_set.update(x // 3 for x in level.ring_halfedge[lo:hi] if x >= 0)
     faces = []
     for f in face_set:
-        tri = [local[int(x)] for x in topo.faces[f]]
-        r = int(np.argmin(tri))
+        tri = [local[fl[3 * f]], local[fl[3 * f + 1]], local[fl[3 * f + 2]]]
+        r = tri.index(min(tri))
         faces.append(tuple(tri[r:] + tri[:r]))
     faces.sort()
 
     resolved = True
-    sharp_pairs = []
-    for c in corners:
-        for x in topo.one_ring(c):
-            a, b = (c, int(x)) if c < x else (int(x), c)
-            s = tags.edge[level.edge_lookup[(a, b)]]
+    sharp_set = set()
+    for c, ring in zip(corners, rings, strict=True):
+        for x in ring:
+            s = level.edge_sharpness[level.edge_lookup[(c, x) if c < x else (x, c)]]
             if s > 0:
-                if np.isfinite(s):
-                    resolved = False
-                la, lb = sorted((local[c], local[int(x)]))
-                sharp_pairs.append((la, lb, bool(np.isinf(s))))
-    sharp_pairs = sorted(set(sharp_pairs))
+                infinite = s == float("inf")
+                resolved = resolved and infinite
+                la, lb = local[c], local[x]
+                sharp_set.add((la, lb, infinite) if la < lb else (lb, la, infinite))
     corner_tags = []
     for c in corners:
-        s = tags.vertex[c]
-        if 0 < s < np.inf:
-            resolved = False
-        corner_tags.append(bool(s > 0))
-    rules = tuple(int(level.rule[c]) for c in corners)
-    sharp_edge = tags.edge > 0
-    irregular = np.array([_corner_irregular(level, sharp_edge, h) for h in hs])
+        s = level.vertex_sharpness[c]
+        resolved = resolved and (s == 0 or s == float("inf"))
+        corner_tags.append(s > 0)
+    rules = tuple(level.rule[c] for c in corners)
+    irregular = np.array([_corner_irregular(level, h) for h in hs])
     key = (
         len(local),
         tuple(faces),
-        tuple(sharp_pairs),
+        tuple(sorted(sharp_set)),
         tuple(corner_tags),
         rules,
-        tags.boundary,
+        level.tags.boundary,
     )
     vertices = np.empty(len(local), dtype=np.int64)
-    for vid, li in local.items():
-        vertices[li] = vid
+    vertices[list(local.values())] = list(local.keys())
     return Neighbourhood(vertices, key, resolved, irregular)
 
 
@@ -235,6 +265,7 @@ class LocalMesh:
     size: int
 
 
+@cache
 def local_mesh(key: tuple) -> LocalMesh:
     """Rebuild the local mesh described by a :class:`Neighbourhood` key."""
     size, faces, sharp_pairs, corner_tags, _rules, boundary = key
