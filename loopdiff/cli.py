@@ -399,7 +399,8 @@ def _validity(loops: int) -> str:
     """What a valid mesh is, for ``valid: yes (...)``: closed, or open with its loop count."""
     if loops == 0:
         return "closed, manifold, consistently oriented"
-    return f"open: {loops} boundary loop{'s' if loops != 1 else ''}; manifold, consistently oriented"
+    plural = "s" if loops != 1 else ""
+    return f"open: {loops} boundary loop{plural}; manifold, consistently oriented"
 
 
 def _open_manifold(verts: np.ndarray, faces: np.ndarray) -> bool:
@@ -838,6 +839,41 @@ def _global_flags(defaults: bool) -> argparse.ArgumentParser:
     return p
 
 
+_FEATURES_HELP = (
+    "Sharp features: --crease-angle DEG makes every edge whose dihedral angle exceeds DEG an "
+    "infinitely sharp crease (loopdiff.tag_creases), --creases FILE adds the edges listed there "
+    "(its sharpness wins for an edge in both); a vertex where three or more creases meet "
+    "becomes a corner."
+)
+
+
+def _feature_options(p: argparse.ArgumentParser) -> None:
+    """``--crease-angle``, ``--creases`` and ``--boundary`` (LoopSurface's tags)."""
+    from .creases import BOUNDARY_OPTIONS
+
+    p.add_argument(
+        "--crease-angle",
+        type=float,
+        metavar="DEG",
+        help="tag the edges with a dihedral angle > DEG degrees as infinitely sharp creases",
+    )
+    p.add_argument(
+        "--creases",
+        metavar="FILE",
+        help="crease edges: a text/CSV file of lines 'a b [sharpness]' (vertex ids of MESH, "
+        "comma or whitespace separated, '#' comments, one optional header line); sharpness "
+        "defaults to inf, >= 10 is infinitely sharp, smaller values are semi-sharp",
+    )
+    p.add_argument(
+        "--boundary",
+        choices=BOUNDARY_OPTIONS,
+        default="edge_only",
+        help="boundary rule (OpenSubdiv's VTX_BOUNDARY_*): edge_only keeps boundaries smooth "
+        "cubic B-splines; edge_and_corner also makes boundary vertices with one face sharp "
+        "corners",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -862,15 +898,18 @@ def build_parser() -> argparse.ArgumentParser:
         "merge vertices with identical positions before checking (meshes split at texture or "
         "normal seams, e.g. Spot); by default vertex ids are kept as in the file"
     )
+    mesh_help = "manifold, consistently oriented triangle control mesh (closed or open)"
 
     p = sub.add_parser(
         "info",
         help="describe a control mesh and check that it can be evaluated",
         description=(
             "Print vertex/face/component counts, the valence histogram, extraordinary vertices, "
-            "faces with two or more extraordinary vertices, boundary edges and whether the mesh "
-            "is a valid Loop control mesh (closed, manifold, consistently oriented).  Exits 2 "
-            "if it is not; with --quiet only the exit status and the error are printed."
+            "faces with two or more extraordinary vertices, boundary edges and loops, crease "
+            "candidates and whether the mesh is a valid Loop control mesh: manifold and "
+            "consistently oriented, closed or open (boundaries are evaluated with OpenSubdiv's "
+            "edge-only rule).  Exits 2 if it is not, naming the offending edge or vertex; with "
+            "--quiet only the exit status and the error are printed."
         ),
         formatter_class=_Formatter,
         parents=[flags],
@@ -888,8 +927,9 @@ def build_parser() -> argparse.ArgumentParser:
             "zero-area faces, split non-manifold vertices (one copy per fan), peel faces off "
             "non-manifold edges (faces stay glued in pairs within one sheet), orient every "
             "component consistently (closed ones outward) and remove unreferenced vertices.  "
-            "Prints what changed and whether the result is closed; boundaries are kept and "
-            "reported (LoopSurface evaluates closed meshes only).  Details: loopdiff.repair."
+            "Prints what changed, the boundary loops left (boundaries are kept: LoopSurface "
+            "evaluates open meshes too) and whether the result is a valid control mesh.  "
+            "Details: loopdiff.repair."
         ),
         formatter_class=_Formatter,
         parents=[flags],
@@ -914,16 +954,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "tessellate",
-        help="write the limit surface as a watertight triangle mesh",
+        help="write the limit surface as a crack-free triangle mesh",
         description=(
             "Sample the exact limit surface on a level-L grid of every control face (4**L "
-            "triangles per face, seam points shared, so the result is watertight) and write it "
-            "with the exact limit normals where the format stores normals (OBJ, PLY, GLB)."
+            "triangles per face, seam points shared, so the result has no cracks and is "
+            "watertight where the control mesh is closed) and write it with the exact limit "
+            "normals where the format stores normals (OBJ, PLY, GLB).  Open control meshes are "
+            "fine: a boundary becomes the cubic B-spline of its control polygon.  " + _FEATURES_HELP
         ),
         formatter_class=_Formatter,
         parents=[flags],
     )
-    p.add_argument("mesh", metavar="MESH", help="closed manifold triangle control mesh")
+    p.add_argument("mesh", metavar="MESH", help=mesh_help)
     p.add_argument("-l", "--level", type=int, default=3, help="tessellation level L (>= 0)")
     p.add_argument(
         "-o",
@@ -933,6 +975,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"output mesh; format from the suffix: {', '.join(MESH_FORMATS)}",
     )
     p.add_argument("--merge", action="store_true", help=merge_help)
+    _feature_options(p)
     p.set_defaults(func=cmd_tessellate)
 
     p = sub.add_parser(
@@ -944,17 +987,19 @@ def build_parser() -> argparse.ArgumentParser:
             "CSV/TXT file with columns face,u,v (comma or whitespace separated, header "
             "optional, '#' comments) or an NPZ file with arrays 'face' (P,) and 'uv' (P, 2); "
             "u, v >= 0, u + v <= 1.  Output: CSV (one row per point: face,u,v,position_x,..., "
-            "mean_curvature,gaussian_curvature) or NPZ (one array per quantity)."
+            "mean_curvature,gaussian_curvature) or NPZ (one array per quantity).  Open control "
+            "meshes are fine.  " + _FEATURES_HELP
         ),
         formatter_class=_Formatter,
         parents=[flags],
     )
-    p.add_argument("mesh", metavar="MESH", help="closed manifold triangle control mesh")
+    p.add_argument("mesh", metavar="MESH", help=mesh_help)
     p.add_argument(
         "-p", "--params", required=True, metavar="FILE", help="parameters (.csv, .txt or .npz)"
     )
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="results (.csv or .npz)")
     p.add_argument("--merge", action="store_true", help=merge_help)
+    _feature_options(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser(

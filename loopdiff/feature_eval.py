@@ -10,15 +10,16 @@ use per-tile tables for tiles ``n <= TILE_TABLES`` and, deeper, cached powers of
   the dtype's range (derivatives at an irregular corner vanish or diverge);
 * normals from a *scaled* pair of tangent vectors whose cross product is a positive multiple of
   ``∂s × ∂t``.  When the two tangent directions shrink at the same rate, the scaled derivatives
-  serve.  When they do not (a boundary vertex: along the boundary ``1/2``, across it another
-  eigenvalue), both derivatives line up with the faster-shrinking... rather, with the *slower*
-  one, and their cross product would be lost to cancellation; there the pair is
-  ``(α_s ∂s + α_t ∂t, α_s ∂t − α_t ∂s)`` with ``α`` the coefficients of the top eigenvector,
-  and the second vector is computed from ``B`` with that eigenvector removed, so the part that
-  cancels is never formed.
+  serve.  When they do not (a boundary vertex: ``1/2`` along the boundary, another eigenvalue
+  across), both derivatives line up with the slower-shrinking direction and their cross product
+  would be lost to cancellation; there the pair is ``(α_s ∂s + α_t ∂t, α_s ∂t − α_t ∂s)`` with
+  ``α`` the coefficients of the top eigenvector, and the second vector is computed from ``B``
+  with that eigenvector removed, so the part that cancels is never formed.
 
-At the corner itself (``s = t = 0``) the position is ``ℓ``, the normal the limit of the above
-(evaluated at depth :data:`VERTEX_DEPTH`), and derivatives are their limits (0 or clamped).
+At the corner itself (``s = t = 0``) the position is ``ℓ`` and the normal the limit of the above
+(evaluated at depth :data:`VERTEX_DEPTH`).  Parametric derivatives do not exist there in
+general; they are taken at depth :data:`DERIVATIVE_DEPTH` on the face's diagonal, which equals
+the limit closely where one exists and stays finite where it does not.
 """
 
 from __future__ import annotations
@@ -32,10 +33,16 @@ from .boxspline import DERIVATIVES
 from .evaluate import GroupTables, _grid, inverse_permutation, monomials
 from .feature_tables import SUB_SIGN, TILE_TABLES, PolynomialPatch, PowerPatch
 
-__all__ = ["VERTEX_DEPTH", "PowerTables", "feature_group", "power_weights"]
+__all__ = ["DERIVATIVE_DEPTH", "VERTEX_DEPTH", "PowerTables", "feature_group", "power_weights"]
 
-#: Tile depth standing in for the corner itself: far past where ``ρ₂/ρ`` terms matter.
-VERTEX_DEPTH = 2000
+#: Tile depth standing in for the corner itself when computing its normal: far past where
+#: ``ρ₂/ρ`` terms matter, not so deep that a Jordan block's ``m`` factor costs precision.
+VERTEX_DEPTH = 1000
+
+#: Tile depth at which derivatives *at* an irregular corner are taken (they do not exist there
+#: in general; this keeps them finite, equal to the limit where one exists, and away from the
+#: rounding amplification ``2^{pn} ρ^n`` of much deeper tiles).
+DERIVATIVE_DEPTH = 16
 
 _ORDER = np.array([p + q for p, q in DERIVATIVES])
 
@@ -119,10 +126,10 @@ def power_weights(
     )
     local = torch.where(at_corner[:, None], torch.full_like(local, 1.0 / 3.0), local)
     j = torch.where(at_corner, 2, j)
-    n = torch.where(at_corner, VERTEX_DEPTH + 1, n)
+    n = torch.where(at_corner, -1, n)  # handled below
     mono = monomials(local)
 
-    shallow = n <= TILE_TABLES
+    shallow = (n <= TILE_TABLES) & ~at_corner
     key = torch.where(shallow, j * TILE_TABLES + (n - 1), -1)
     sels, parts, sparts = [], [], []
     for kk in torch.unique(key[shallow]).tolist():
@@ -133,7 +140,17 @@ def power_weights(
         parts.append(wk)
         if want:
             sparts.append(wk[:, [rows.index(1), rows.index(2)]])
-    deep = torch.nonzero(~shallow).squeeze(1)
+    corner = torch.nonzero(at_corner).squeeze(1)
+    if corner.numel():
+        # At the corner: exact position, derivatives from DERIVATIVE_DEPTH, normal from the
+        # scaled tangent pair at VERTEX_DEPTH (see the module docstring).
+        mc, jc, ac = mono[corner], j[corner], at_corner[corner]
+        w, _ = _deep(tab, mc, jc, DERIVATIVE_DEPTH + 1, ac, rows, False)
+        sels.append(corner)
+        parts.append(w)
+        if want:
+            sparts.append(_deep(tab, mc, jc, VERTEX_DEPTH + 1, ac, rows, True)[1])
+    deep = torch.nonzero(~shallow & ~at_corner).squeeze(1)
     if deep.numel():
         nd = n[deep]
         for m1 in torch.unique(nd).tolist():

@@ -180,27 +180,39 @@ def _power(key: tuple) -> PowerPatch:
             tiles[j, n - 1] = np.einsum("dml,lk->dmk", sub_coeff[j], power) * factor[:, None, None]
         power = power @ a
 
-    b = a - np.outer(np.ones(size), limit)
+    # Only the vertices the patch actually depends on count for the spectrum: across a crease
+    # the other side's modes are in A but never reach this face, and letting them set ρ would
+    # hide the face's own tangent directions (and their different rates) from the normals.
+    used = (np.abs(tiles).sum(axis=(0, 1, 2, 3)) > 0) | (limit != 0)
+    if np.abs(a[np.ix_(used, ~used)]).max(initial=0.0) > 1e-13:
+        used[:] = True  # not an invariant subset: keep everything
+    idx = np.flatnonzero(used)
+    b = (a - np.outer(np.ones(size), limit))[np.ix_(idx, idx)]
     eig = np.linalg.eigvals(b)
     order = np.argsort(-np.abs(eig))
     rho = float(np.abs(eig[order[0]]))
     if not rho < 1.0:
         raise AssertionError(f"local subdivision matrix does not converge (ρ = {rho}): {key}")
-    scaled = b / rho
+    scaled = np.zeros((size, size))
+    scaled[np.ix_(idx, idx)] = b / rho
     split = None
     log2_rho2 = 0.0
-    if size > 1:
+    if idx.size > 1:
         top, second = eig[order[0]], eig[order[1]]
         rho2 = float(np.abs(second))
         if abs(top.imag) < 1e-12 and rho2 < rho * (1 - 1e-9) and rho2 > 0:
-            vals, right = np.linalg.eig(scaled)
-            vals_l, left = np.linalg.eig(scaled.T)
+            bs = b / rho
+            vals, right = np.linalg.eig(bs)
+            vals_l, left = np.linalg.eig(bs.T)
             i = int(np.argmin(np.abs(vals - top.real / rho)))
             il = int(np.argmin(np.abs(vals_l - top.real / rho)))
-            r = np.real(right[:, i])
-            lv = np.real(left[:, il])
-            proj = np.outer(r, lv) / float(lv @ r)
-            rest = (scaled - (top.real / rho) * proj) / (rho2 / rho)
+            r_i = np.real(right[:, i])
+            l_i = np.real(left[:, il])
+            proj = np.outer(r_i, l_i) / float(l_i @ r_i)
+            r = np.zeros(size)
+            r[idx] = r_i
+            rest = np.zeros((size, size))
+            rest[np.ix_(idx, idx)] = (bs - (top.real / rho) * proj) / (rho2 / rho)
             split = (r, rest)
             log2_rho2 = float(np.log2(rho2))
     return PowerPatch(

@@ -216,10 +216,13 @@ class LoopSurface(nn.Module):
         for i, r in enumerate(rows):
             out[_FIELDS[r]] = values[..., i, :]
         if normal:
+            # The pair is only defined up to positive factors, which can be tiny or huge near
+            # irregular vertices: normalize each before the cross product so it cannot underflow.
+            tiny = torch.finfo(x.dtype).tiny
+            t1 = torch.nn.functional.normalize(scaled[..., 0, :], dim=-1, eps=tiny)
+            t2 = torch.nn.functional.normalize(scaled[..., 1, :], dim=-1, eps=tiny)
             out["normal"] = torch.nn.functional.normalize(
-                torch.linalg.cross(scaled[..., 0, :], scaled[..., 1, :], dim=-1),
-                dim=-1,
-                eps=torch.finfo(x.dtype).tiny,
+                torch.linalg.cross(t1, t2, dim=-1), dim=-1, eps=tiny
             )
         res = LimitEvaluation(**out)  # type: ignore[arg-type]
         if not batched:

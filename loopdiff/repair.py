@@ -124,8 +124,9 @@ class RepairReport:
 
     @property
     def loop_surface_ready(self) -> bool:
-        """:class:`~loopdiff.LoopSurface` accepts the result (closed, manifold, oriented)."""
-        return self.problem is None and self.closed and self.faces_out > 0
+        """:class:`~loopdiff.LoopSurface` accepts the result (manifold, consistently oriented;
+        boundaries are fine)."""
+        return self.problem is None and self.faces_out > 0
 
     def counts(self) -> dict[str, int]:
         """How many elements each stage changed."""
@@ -209,17 +210,15 @@ class RepairReport:
             f"result: {self.components} components, {self.boundary_edges} boundary edges in "
             f"{self.boundary_loops} loops",
         ]
-        if self.loop_surface_ready:
+        if self.loop_surface_ready and self.closed:
             lines.append("valid: yes (closed, manifold, consistently oriented)")
+        elif self.loop_surface_ready:
+            loops = f"{self.boundary_loops} boundary loop{'s' if self.boundary_loops != 1 else ''}"
+            lines.append(f"valid: yes (open: {loops}; manifold, consistently oriented)")
         elif self.problem is not None:
             lines.append(f"valid: no: {self.problem}")
-        elif self.faces_out == 0:
-            lines.append("valid: no: no faces left")
         else:
-            lines.append(
-                "valid: no: manifold and consistently oriented, but with boundary "
-                "(LoopSurface evaluates closed meshes only)"
-            )
+            lines.append("valid: no: no faces left")
         return "\n".join(lines)
 
     def __str__(self) -> str:
@@ -269,7 +268,7 @@ def repair_mesh(vertices: object, faces: object, *, merge_tolerance: float = 1e-
         >>> fixed.faces.tolist(), fixed.report.merged
         ([[0, 1, 2], [1, 3, 2]], [(3, 1), (5, 2)])
         >>> fixed.report.boundary_loops, fixed.report.loop_surface_ready
-        (1, False)
+        (1, True)
     """
     verts = np.array(vertices, dtype=np.float64)
     f = np.array(faces)

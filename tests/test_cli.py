@@ -68,17 +68,28 @@ def test_info(ico: Path) -> None:
     assert "valid: yes" in out
 
 
-def test_info_open_mesh_counts_loops_and_says_it_is_manifold_otherwise(
+def test_info_open_mesh_is_valid_and_counts_its_loops(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     m = trimesh.creation.icosphere(subdivisions=1)
     keep = np.ones(len(m.faces), dtype=bool)
     keep[[0, 40]] = False  # two holes far apart
     loopdiff.save_mesh(loopdiff.to_trimesh(m.vertices, m.faces[keep]), tmp_path / "open.ply")
-    assert main(["info", str(tmp_path / "open.ply")]) == 2
+    assert main(["info", str(tmp_path / "open.ply")]) == 0
     out = capsys.readouterr().out
     assert "boundary edges: 6 (in 2 loops)" in out
-    assert "(otherwise manifold and consistently oriented)" in out
+    assert out.rstrip().endswith(
+        "valid: yes (open: 2 boundary loops; manifold, consistently oriented)"
+    )
+    # repair keeps the holes and says the same (LoopSurface evaluates open meshes).
+    fixed, report = tmp_path / "fixed.obj", tmp_path / "report.json"
+    assert (
+        main(["repair", str(tmp_path / "open.ply"), "-o", str(fixed), "--json", str(report)]) == 0
+    )
+    out = capsys.readouterr().out
+    assert "\nvalid: yes (open: 2 boundary loops; manifold, consistently oriented)\n" in out
+    assert "closed meshes only" not in out
+    assert json.loads(report.read_text())["loop_surface_ready"] is True
 
 
 def test_info_non_manifold_and_missing(tmp_path: Path) -> None:
@@ -98,7 +109,10 @@ def test_info_non_manifold_and_missing(tmp_path: Path) -> None:
     assert res.returncode == 222, res.stderr
     lines = res.stderr.splitlines()
     assert "loopdiff: error: bad.obj: non-manifold edge (0, 1)" in lines[0]
-    assert "valid: no" in res.stdout
+    # An open mesh, but the non-manifold edge is what makes it invalid.
+    assert "boundary edges: 6 (in 1 loops)" in res.stdout
+    assert "valid: no: non-manifold edge (0, 1)" in res.stdout
+    assert "valid: yes" not in res.stdout
     assert lines[1] == "loopdiff: error: missing.obj: no such file"
     assert lines[2] == "loopdiff: error: nope.obj: no such file"
     assert not (tmp_path / "out.ply").exists()
@@ -154,6 +168,154 @@ def test_tessellate_and_evaluate(ico: Path) -> None:
     np.testing.assert_allclose(table[:, col["gaussian_curvature"]], ref.gaussian_curvature.numpy())
 
 
+def open_cap(path: Path) -> Path:
+    """An icosphere with the faces of its top cap (centroid z > 0.7) removed: one hole."""
+    m = trimesh.creation.icosphere(subdivisions=2)
+    keep = m.vertices[m.faces].mean(axis=1)[:, 2] < 0.7
+    return loopdiff.save_mesh(loopdiff.to_trimesh(m.vertices, m.faces[keep]), path)
+
+
+def test_tessellate_and_evaluate_open_mesh(tmp_path: Path) -> None:
+    open_cap(tmp_path / "open.obj")
+    v, f = loopdiff.load_mesh(tmp_path / "open.obj")
+    (tmp_path / "params.csv").write_text("face,u,v\n0,0.2,0.3\n7,0,0\n")
+    level = 2
+    res = run("tessellate", "open.obj", "--level", level, "-o", "limit.ply", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    res2 = run(
+        *("evaluate", "open.obj", "-p", "params.csv", "-o", "eval.npz"),
+        *("--boundary", "edge_and_corner"),
+        cwd=tmp_path,
+    )
+    assert res2.returncode == 0, res2.stderr
+    res3 = run("info", "open.obj", cwd=tmp_path)
+    assert res3.returncode == 0, res3.stderr
+    assert "valid: yes (open: 1 boundary loop; manifold, consistently oriented)" in res3.stdout
+
+    limit = trimesh.load(tmp_path / "limit.ply", process=False)
+    assert isinstance(limit, trimesh.Trimesh)
+    assert len(limit.faces) == 4**level * len(f)
+    assert np.isfinite(limit.vertices).all() and np.isfinite(limit.vertex_normals).all()
+    assert not limit.is_watertight
+    # Each control boundary edge becomes 2**level boundary edges of the limit mesh.
+    _, counts = np.unique(np.sort(limit.edges, axis=1), axis=0, return_counts=True)
+    c_edges, c_counts = np.unique(
+        np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1),
+        axis=0,
+        return_counts=True,
+    )
+    boundary = c_edges[c_counts == 1]
+    assert (counts == 1).sum() == 2**level * len(boundary) > 0
+    # Independent oracle: a smooth boundary vertex's limit point is (p_prev + 4 p + p_next) / 6
+    # of its two boundary neighbours (the cubic B-spline of the boundary polygon).
+    for i in np.unique(boundary):
+        a, b = boundary[(boundary == i).any(axis=1)].sum(axis=1) - i
+        want = (v[a] + 4 * v[i] + v[b]) / 6
+        assert np.linalg.norm(limit.vertices - want, axis=1).min() < 1e-6, i
+    surf = loopdiff.LoopSurface(f, num_vertices=len(v))
+    pts, _ = surf.tessellate(torch.from_numpy(v), level)
+    np.testing.assert_allclose(limit.vertices, pts.numpy(), atol=1e-6)
+
+    corner = loopdiff.LoopSurface(f, num_vertices=len(v), boundary="edge_and_corner")
+    ref = corner.evaluate(
+        torch.from_numpy(v),
+        torch.tensor([0, 7]),
+        torch.tensor([[0.2, 0.3], [0.0, 0.0]], dtype=torch.float64),
+        order=2,
+    )
+    with np.load(tmp_path / "eval.npz") as d:
+        for name in ("position", "du", "dv", "normal"):
+            np.testing.assert_allclose(d[name], getattr(ref, name).numpy(), rtol=1e-13, atol=1e-14)
+        assert np.isfinite(d["mean_curvature"]).all()
+
+
+def subdivided_box(path: Path) -> Path:
+    """A unit cube (corners at +-0.5) with 32 coplanar triangles per side."""
+    box = trimesh.creation.box().subdivide().subdivide()
+    return loopdiff.save_mesh(loopdiff.to_trimesh(box.vertices, box.faces), path)
+
+
+def test_tessellate_creases_make_a_box_sharp(tmp_path: Path) -> None:
+    subdivided_box(tmp_path / "box.obj")
+    v, f = loopdiff.load_mesh(tmp_path / "box.obj")
+    edges, _ = loopdiff.creases.tag_creases(v, f, 30.0)
+    assert len(edges) == 48  # the cube's 12 edges, 4 control edges each
+    lines = ["# the cube's edges, as tag_creases finds them", "a,b,sharpness"]
+    lines += [f"{a} {b}" if i % 2 else f"{a},{b},inf" for i, (a, b) in enumerate(edges)]
+    (tmp_path / "creases.txt").write_text("\n".join(lines) + "\n")
+    # One interpreter for the three runs keeps the test fast; the exit codes are main()'s.
+    code = (
+        "import sys; from loopdiff.cli import main; "
+        "a = main(['tessellate', 'box.obj', '-l', '2', '-o', 'smooth.ply']); "
+        "b = main(['tessellate', 'box.obj', '-l', '2', '--crease-angle', '30', '-o', 'a.ply']); "
+        "c = main(['tessellate', 'box.obj', '-l', '2', '--creases', 'creases.txt', "
+        "'-o', 'f.ply']); sys.exit(100 * a + 10 * b + c)"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stderr
+    assert "48 crease edges" in res.stdout
+    smooth, by_angle, by_file = (
+        loopdiff.load_mesh(tmp_path / name)[0] for name in ("smooth.ply", "a.ply", "f.ply")
+    )
+    assert len(smooth) == len(by_angle) == len(by_file)
+    # Every side is flat and bounded by infinitely sharp creases meeting in corners, so the
+    # sharp limit surface is the cube itself; the smooth one is rounded at edges and corners.
+    np.testing.assert_allclose(np.abs(by_angle).max(axis=1), 0.5, atol=1e-6)
+    assert np.abs(smooth).max(axis=1).min() < 0.45
+    assert np.abs(by_angle - smooth).max() > 0.05
+    for corner in np.array(np.meshgrid([-0.5, 0.5], [-0.5, 0.5], [-0.5, 0.5])).reshape(3, -1).T:
+        assert np.linalg.norm(by_angle - corner, axis=1).min() < 1e-6  # interpolated
+        assert np.linalg.norm(smooth - corner, axis=1).min() > 0.05  # cut off
+    np.testing.assert_allclose(by_file, by_angle, atol=1e-12)  # the same tags, from a file
+
+
+def test_creases_file_errors_name_the_file_and_line(tmp_path: Path) -> None:
+    subdivided_box(tmp_path / "box.obj")
+    v, f = loopdiff.load_mesh(tmp_path / "box.obj")
+    a, b, c = (int(x) for x in f[0])
+    far = int(np.argmax(np.linalg.norm(v - v[a], axis=1)))  # the opposite corner: no edge
+    files = {
+        "words.txt": f"{a} {b}\n{b},{c},2\n{c} oops\n",  # line 3
+        "negative.txt": f"# creases\n{a} {b} -1\n",  # line 2
+        "range.csv": f"a,b\n{a} {b}\n{a} {len(v)}\n",  # line 3: no such vertex
+        "no_edge.txt": f"{a} {far} inf\n",
+        "twice.txt": f"{a} {b}\n\n{b} {a} 3\n",  # line 3 repeats line 1
+        "columns.txt": f"{a} {b} 1 2\n",
+    }
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    cases = [["tessellate", "box.obj", "--creases", n, "-o", "out.ply"] for n in files]
+    cases.append(["evaluate", "box.obj", "--creases", "missing.txt", "-p", "p.csv", "-o", "e.csv"])
+    code = (
+        "import sys; from loopdiff.cli import main; "
+        f"codes = [main(c) for c in {cases!r}]; "
+        "print(codes); sys.exit(0 if codes == [2] * len(codes) else 1)"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    errors = res.stderr.splitlines()
+    assert len(errors) == len(cases), res.stderr
+    assert errors[0].startswith("loopdiff: error: words.txt: line 3: vertex ids must be integers")
+    assert errors[1].startswith("loopdiff: error: negative.txt: line 2: sharpness must be >= 0")
+    assert errors[2] == (
+        f"loopdiff: error: range.csv: line 3: vertex {len(v)} is not in the mesh (V = {len(v)})"
+    )
+    assert (
+        errors[3]
+        == f"loopdiff: error: no_edge.txt: line 1: ({a}, {far}) is not an edge of the mesh"
+    )
+    assert errors[4] == (
+        f"loopdiff: error: twice.txt: line 3: edge {(min(a, b), max(a, b))} is already on line 1"
+    )
+    assert errors[5].startswith("loopdiff: error: columns.txt: line 1: expected 'a b [sharpness]'")
+    assert errors[6] == "loopdiff: error: missing.txt: no such file"
+    assert not (tmp_path / "out.ply").exists() and not (tmp_path / "e.csv").exists()
+
+
 def test_evaluate_npz_and_bad_params(ico: Path, capsys: pytest.CaptureFixture[str]) -> None:
     tmp = ico.parent
     np.savez(tmp / "p.npz", face=np.array([1, 2]), uv=np.array([[0.1, 0.2], [0.3, 0.3]]))
@@ -198,7 +360,7 @@ def soup_obj(path: Path, flip: tuple[int, ...] = ()) -> Path:
     return loopdiff.save_mesh(loopdiff.to_trimesh(m.vertices[m.faces].reshape(-1, 3), faces), path)
 
 
-def test_repair_makes_a_soup_valid(tmp_path: Path) -> None:
+def test_repair_makes_a_soup_one_closed_mesh(tmp_path: Path) -> None:
     soup_obj(tmp_path / "soup.obj", flip=(3, 7))
     # One interpreter for the three commands keeps the test fast; exit codes are main()'s.
     code = (
@@ -210,11 +372,16 @@ def test_repair_makes_a_soup_valid(tmp_path: Path) -> None:
     res = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
     )
-    assert res.returncode == 200, res.stderr
+    assert res.returncode == 0, res.stderr
     before, after = res.stdout.split("repaired soup.obj -> ")
-    assert "valid: no" in before and "boundary edges: 240 (in 80 loops)" in before
+    # A soup is valid as it is (80 separate open triangles), just not one surface.
+    assert "components: 80" in before and "boundary edges: 240 (in 80 loops)" in before
+    assert "valid: yes (open: 80 boundary loops; manifold, consistently oriented)" in before
     assert "merged vertices: 198" in after and "flipped faces: 2" in after
-    assert after.rstrip().endswith("valid: yes (closed, manifold, consistently oriented)")
+    repaired, info = after.split("mesh: fixed.ply")
+    assert "\nvalid: yes (closed, manifold, consistently oriented)\nwrote report.json" in repaired
+    assert "components: 1" in info
+    assert info.rstrip().endswith("valid: yes (closed, manifold, consistently oriented)")
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["loop_surface_ready"] and report["vertices_out"] == 42
     assert report["changes"]["flipped_faces"] == [3, 7]
@@ -241,27 +408,33 @@ def test_repair_bad_input_exits_2_and_writes_nothing(
 @pytest.mark.parametrize(
     ("name", "before", "after"),
     [
-        ("spot", "non-manifold vertex", "valid: yes"),
-        ("teapot", "non-manifold vertex", "(otherwise manifold and consistently oriented)"),
-        ("beetle", "boundary edges", "(otherwise manifold and consistently oriented)"),
-        ("suzanne", "non-manifold edge", "(otherwise manifold and consistently oriented)"),
+        ("spot", "non-manifold vertex", "valid: yes (closed, manifold"),
+        ("teapot", "non-manifold vertex", "valid: yes (open: 6 boundary loops; manifold"),
+        # The beetle is open but otherwise valid as it is; repair merges two of its loops.
+        ("beetle", None, "valid: yes (open: 54 boundary loops; manifold"),
+        ("suzanne", "non-manifold edge", "valid: yes (open: 4 boundary loops; manifold"),
     ],
 )
 def test_repair_real_meshes_info_before_and_after(
-    name: str, before: str, after: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    name: str, before: str | None, after: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = MESH_DIR / f"{name}.obj"
     if not path.exists():
         pytest.skip(f"{path} not found (see ../shared/data)")
-    assert main(["info", str(path)]) == 2
-    assert before in capsys.readouterr().err
+    if before is None:
+        assert main(["info", str(path)]) == 0
+        assert "valid: yes (open: 55 boundary loops;" in capsys.readouterr().out
+    else:
+        assert main(["info", str(path)]) == 2
+        assert before in capsys.readouterr().err
     out = tmp_path / f"{name}.obj"
     assert main(["-q", "repair", str(path), "-o", str(out)]) == 0
     assert capsys.readouterr().out == ""
-    status = main(["info", str(out)])
+    assert main(["repair", str(path), "-o", str(out)]) == 0
+    assert capsys.readouterr().out.rstrip().endswith(after + ", consistently oriented)")
+    assert main(["info", str(out)]) == 0
     text = capsys.readouterr().out
     assert after in text and "non-manifold edges: 0" in text
-    assert status == (0 if name == "spot" else 2)
 
 
 def save_masks(masks: np.ndarray, folder: Path) -> Path:

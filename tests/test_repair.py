@@ -498,10 +498,9 @@ def test_real_mesh_becomes_manifold_with_its_geometry(name):
     r = fixed.report
     topo = assert_manifold(fixed)
     assert r.non_orientable_components == []
-    assert r.closed == REAL[name] == r.loop_surface_ready
-    if r.closed:
-        loopdiff.LoopSurface(fixed.faces)
-    else:
+    assert r.closed == REAL[name] and r.loop_surface_ready
+    loopdiff.LoopSurface(fixed.faces, len(fixed.vertices))  # open results evaluate too
+    if not r.closed:
         assert topo.boundary_vertex.any() and r.boundary_loops > 0
     # Positions are input positions; the faces that stay cover the same surface.
     np.testing.assert_array_equal(fixed.vertices, v[fixed.vertex_source])
