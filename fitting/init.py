@@ -841,13 +841,15 @@ def mesh_from_user(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
     vertices removed, and the result is checked with :class:`loopdiff.MeshTopology` (closed,
     manifold, consistently oriented, valence >= 3).  A consistently oriented mesh that is inside
     out (negative signed volume) is flipped so that its faces are counter-clockwise from outside.
+    Open meshes (a single range scan's patch, a face, a garment) are accepted as they are: their
+    boundary is the cubic B-spline boundary of :class:`loopdiff.LoopSurface`.
 
     Returns:
         ``(vertices, faces)``: ``(V, 3)`` float64 and ``(F, 3)`` int64.
 
     Raises:
         ValueError: bad vertex array (shape, NaN / Inf).
-        loopdiff.TopologyError: (a ValueError) bad face indices, or a mesh that is open,
+        loopdiff.TopologyError: (a ValueError) bad face indices, or a mesh that is
             non-manifold, inconsistently oriented or has a vertex of valence < 3; the message
             names the offending element (in the cleaned mesh's numbering).
     """
@@ -887,7 +889,8 @@ def mesh_from_user(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
     if len(f) == 0:
         raise TopologyError("every face is degenerate once vertices at equal positions merge")
     v, f = _compact(v, f)
-    MeshTopology.from_faces(f, len(v))
-    if _signed_volume(v, f) < 0:
+    topo = MeshTopology.from_faces(f, len(v), allow_boundary=True)
+    # Outward orientation is only defined for closed meshes; an open mesh keeps its own.
+    if not topo.boundary_vertex.any() and _signed_volume(v, f) < 0:
         f = f[:, ::-1].copy()
     return np.ascontiguousarray(v), np.ascontiguousarray(f)

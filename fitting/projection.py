@@ -196,9 +196,18 @@ class _State:
         step = torch.stack([-(c * gu - b * gv) / det, -(a * gv - b * gu) / det], 1)
         norm = step.abs().sum(1, keepdim=True)  # trust region: at most half a face per step
         step = step * torch.clamp(0.5 / torch.clamp(norm, min=1e-300), max=1.0)
-        face, uv, entered, crossed = _move(
-            surf, self.face[sel], self.uv[sel], step, self.entered[sel]
+        # The step restricted to the edge the point entered by, for when it must slide along
+        # it: a one-dimensional Gauss-Newton step in that direction (projecting the free step
+        # would keep only its small tangential part and crawl along boundaries).
+        entered = self.entered[sel]
+        d = _EDGE_DIR.to(x.device, x.dtype)[torch.clamp(entered, min=0)]
+        jd = ju * d[:, :1] + jv * d[:, 1:]
+        hd = (jd * jd).sum(1) * (1.0 + self.damping[sel]) + torch.finfo(x.dtype).tiny
+        slide = d * (-(jd * res).sum(1) / hd)[:, None]
+        slide = slide * torch.clamp(
+            0.5 / torch.clamp(slide.abs().sum(1, keepdim=True), min=1e-300), max=1.0
         )
+        face, uv, entered, crossed = _move(surf, self.face[sel], self.uv[sel], step, entered, slide)
         r = surf.evaluate(x, face, uv, order=1, normal=False)
         new_res = r.position - pts[sel]
         # A crossing does not move the point (same point, other face): always take it.
@@ -218,12 +227,13 @@ class _State:
         self.converged[sel] = (tiny & ~crossed) | stalled | (self.damping[sel] >= 1e9)
 
 
-def _move(surf, face, uv, step, entered):
+def _move(surf, face, uv, step, entered, slide_step):
     """Apply a parameter step, stopping at an edge or crossing it into the neighbouring face.
 
-    ``entered`` is the edge (0, 1, 2) through which each point entered its face, or -1.  A
-    step that wants to leave at once through that same edge slides along it instead (the two
-    faces' parametrizations disagree about the transverse direction near the foot point).
+    ``entered`` is the edge (0, 1, 2) through which each point entered its face (or that it
+    lies on, for an open boundary), or -1.  A step that wants to leave at once through that same
+    edge takes ``slide_step`` (along the edge) instead: the two faces' parametrizations disagree
+    about the transverse direction near the foot point, and a boundary edge has nothing behind.
 
     Returns ``(face, uv, entered, crossed)``.
     """
@@ -232,7 +242,7 @@ def _move(surf, face, uv, step, entered):
     on_edge = 1e-12  # parameters this close to an edge are on it
     slide = (alpha <= on_edge) & (edge == entered)
     if bool(slide.any()):
-        step = torch.where(slide[:, None], _along_edge(step, edge), step)
+        step = torch.where(slide[:, None], slide_step, step)
         alpha, edge = _exit(uv, step)
     leaves = alpha < 1
     new_uv = uv + torch.clamp(alpha, 0.0, 1.0)[:, None] * step
@@ -244,8 +254,16 @@ def _move(surf, face, uv, step, entered):
     new_uv = torch.where((hit & (edge == 1))[:, None], new_uv / new_uv.sum(1, keepdim=True), new_uv)
     new_face = face.clone()
     new_entered = torch.where(hit, entered, torch.full_like(entered, -1))
-    # Cross only from the edge itself: a step that reaches an edge stops there first.
+    # Cross only from the edge itself: a step that reaches an edge stops there first.  On an
+    # open mesh a boundary edge has no face behind it: the foot point stays on the boundary
+    # curve and later steps slide along it (as if it had entered through that edge).
     cross = leaves & (alpha <= on_edge)
+    at_edge = cross  # reported as "crossed": the point changed edge state, it has not stalled
+    if bool(cross.any()):
+        he = 3 * face + torch.clamp(edge, min=0)
+        open_edge = cross & (torch.from_numpy(surf.topology.twin).to(device)[he] < 0)
+        new_entered = torch.where(open_edge, edge, new_entered)
+        cross = cross & ~open_edge
     if bool(cross.any()):
         sel = torch.nonzero(cross).squeeze(1)
         k = edge[sel]
@@ -261,7 +279,7 @@ def _move(surf, face, uv, step, entered):
     new_uv = torch.clamp(new_uv, min=0.0)
     over = new_uv.sum(1) > 1
     new_uv = torch.where(over[:, None], new_uv / new_uv.sum(1, keepdim=True), new_uv)
-    return new_face, new_uv, new_entered, cross
+    return new_face, new_uv, new_entered, at_edge
 
 
 def _exit(uv: torch.Tensor, step: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -275,9 +293,3 @@ def _exit(uv: torch.Tensor, step: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
     sw = su + sv
     a_w = torch.where(sw > 0, (1 - u - v) / torch.where(sw > 0, sw, 1.0), inf)
     return torch.stack([a_v, a_w, a_u], 1).min(1)
-
-
-def _along_edge(step: torch.Tensor, edge: torch.Tensor) -> torch.Tensor:
-    """The component of ``step`` along edge ``edge`` (its outward part removed)."""
-    d = _EDGE_DIR.to(step.device, step.dtype)[edge]
-    return d * ((step * d).sum(1, keepdim=True) / (d * d).sum(1, keepdim=True))

@@ -138,3 +138,57 @@ def test_unknown_method_is_rejected(truth):
     _, f, pts, start, _, _ = truth
     with pytest.raises(ValueError, match="method"):
         fitting.fit_points(pts, init=(start, f), method="newton")
+
+
+def _height_field_patch(n: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """An open, regular grid control mesh over the unit square with a wavy height."""
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    f = []
+    for i in range(n):
+        for j in range(n):
+            a, b, c, d = idx[i, j], idx[i + 1, j], idx[i, j + 1], idx[i + 1, j + 1]
+            f += [(a, b, d), (a, d, c)]
+    g = np.stack(np.meshgrid(*[np.linspace(0, 1, n + 1)] * 2, indexing="ij"), -1).reshape(-1, 2)
+    return np.c_[g, 0.15 * np.sin(3 * g[:, 0]) * np.cos(2 * g[:, 1])], np.array(f)
+
+
+def test_open_control_mesh_recovers_an_open_limit_surface_within_the_noise():
+    """A single range scan is open: fit an open control mesh (boundary = cubic B-spline)."""
+    v_true, f = _height_field_patch()
+    surf = loopdiff.LoopSurface(f)
+    rng = np.random.default_rng(0)
+    face = rng.integers(0, len(f), 20_000)
+    uv = rng.random((20_000, 2))
+    uv[uv.sum(1) > 1] = 1 - uv[uv.sum(1) > 1]
+    clean = surf(torch.from_numpy(v_true), torch.from_numpy(face), torch.from_numpy(uv)).numpy()
+    diag = float(np.linalg.norm(clean.max(0) - clean.min(0)))
+    noisy = clean + 1e-3 * diag * rng.standard_normal(clean.shape)
+    flat = v_true.copy()
+    flat[:, 2] = 0.0
+    res = fitting.fit_points(noisy, init=(flat, f), iterations=6)
+    fitted = res.surface(
+        torch.from_numpy(res.vertices), torch.from_numpy(face), torch.from_numpy(uv)
+    )
+    # Same topology, so the surfaces compare at equal parameters: far inside the noise.
+    err = np.sqrt(((fitted.numpy() - clean) ** 2).sum(1).mean()) / diag
+    assert err < 3e-4, err
+    assert res.metrics["rms"] < 1.5e-3
+
+
+def test_foot_points_beyond_an_open_boundary_land_on_the_boundary_curve():
+    from fitting.projection import foot_points
+
+    v, f = _height_field_patch()
+    v[:, 2] = 0.0  # flat: the limit is the unit square region inside the B-spline boundary
+    surf = loopdiff.LoopSurface(f)
+    x = torch.from_numpy(v)
+    pts = np.array([[0.44, -0.3, 0.05], [1.4, 0.57, -0.02], [0.5, 0.5, 0.1]])
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    at = surf.evaluate(x, foot.face, foot.uv, order=1)
+    p = at.position.numpy()
+    assert np.abs(p[:, 2]).max() < 1e-12
+    # Inside: straight below.  Outside: on the boundary (a flat grid's boundary B-spline is the
+    # square's edge itself), at the same coordinate along it.
+    np.testing.assert_allclose(p[2, :2], [0.5, 0.5], atol=1e-7)
+    np.testing.assert_allclose(p[0, :2], [0.44, 0.0], atol=1e-7)
+    np.testing.assert_allclose(p[1, :2], [1.0, 0.57], atol=1e-7)

@@ -235,11 +235,18 @@ def test_mesh_from_user_accepts_torch_tensors():
     check_closed_mesh(vv, ff, euler=2)
 
 
+def test_mesh_from_user_keeps_an_open_mesh_and_its_orientation():
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    v, f = np.asarray(ico.vertices), np.asarray(ico.faces)
+    for faces in (f[1:], f[1:, ::-1]):  # either orientation of an open mesh is legitimate
+        vv, ff = mesh_from_user(v, faces)
+        assert len(ff) == len(faces)
+        np.testing.assert_array_equal(vv[ff], v[faces])
+
+
 def test_mesh_from_user_errors_name_the_problem():
     ico = trimesh.creation.icosphere(subdivisions=1)
     v, f = np.asarray(ico.vertices), np.asarray(ico.faces)
-    with pytest.raises(TopologyError, match="boundary"):
-        mesh_from_user(v, f[1:])
     flipped = f.copy()
     flipped[0] = flipped[0, ::-1]
     with pytest.raises(TopologyError, match="orientation"):
