@@ -117,3 +117,16 @@ def test_silhouettes_held_out_on_spot(tmp_path):
     assert "target: Spot" in stdout
     held, chamfer = held_out_numbers(stdout)
     assert held > 0.75 and chamfer < 0.03
+
+
+def test_creases_and_boundaries_keeps_the_creases_on_their_bsplines(tmp_path):
+    stdout = run_example("creases_and_boundaries.py", tmp_path, "--level", "2")
+    line = next(s for s in stdout.splitlines() if "B-spline mask" in s)
+    assert float(line.split("=")[-1].split()[0]) < 1e-12
+    for name in ("smooth", "creased", "open"):
+        assert (tmp_path / "out" / "examples" / "creases" / f"{name}.ply").stat().st_size > 0
+    creased = trimesh.load(tmp_path / "out" / "examples" / "creases" / "creased.ply")
+    smooth = trimesh.load(tmp_path / "out" / "examples" / "creases" / "smooth.ply")
+    # Sharp: the creased limit of the split box is the box itself; the smooth one is rounder.
+    assert np.abs(creased.vertices).max(axis=1).min() > 0.5 - 1e-9
+    assert np.abs(smooth.vertices).max(axis=1).min() < 0.45
