@@ -31,7 +31,14 @@ import torch
 from . import boxspline
 from .eigen import eigenstructure, patch_tables
 
-__all__ = ["GroupTables", "group_tables", "inverse_permutation", "leaf_weights", "monomials"]
+__all__ = [
+    "GroupTables",
+    "group_tables",
+    "inverse_permutation",
+    "leaf_weights",
+    "monomials",
+    "tile_split",
+]
 
 #: Exponent standing in for m = ∞ at the extraordinary vertex itself.
 _M_INFINITY = 1.0e6
@@ -204,27 +211,8 @@ def _irregular_weights(
     assert tab.tiles is not None and tab.tangents is not None
     nrow = len(rows)
     want_normal = 1 in rows and 2 in rows
-    sigma = st[:, 0] + st[:, 1]
-    at_ev = sigma <= 0
-    # Tile n: sigma in [2^-n, 2^{1-n}]; scaling by 2^{n-1} is exact.  Two steps avoid overflowing
-    # 2^{n-1} itself for sub-normal sigma.
-    _, exponent = torch.frexp(torch.where(at_ev, torch.ones_like(sigma), sigma))
-    n = torch.clamp(1 - exponent.to(torch.int64), min=1)
-    half = (n - 1) // 2
-    f1 = torch.ldexp(torch.ones_like(sigma), half)
-    f2 = torch.ldexp(torch.ones_like(sigma), n - 1 - half)
-    scaled = st * f1[:, None] * f2[:, None]
-    s, t = scaled[:, 0], scaled[:, 1]
-    k = torch.where(s >= 0.5, 0, torch.where(t >= 0.5, 2, 1))
-    local = torch.where(
-        (k == 0)[:, None],
-        torch.stack([2 * s - 1, 2 * t], 1),
-        torch.where(
-            (k == 2)[:, None],
-            torch.stack([2 * s, 2 * t - 1], 1),
-            torch.stack([1 - 2 * s, 1 - 2 * t], 1),
-        ),
-    )
+    at_ev, n, sub, local = tile_split(st)
+    k = torch.tensor([0, 2, 1], device=st.device)[sub]  # this module's sub-tile order
     local = torch.where(at_ev[:, None], torch.full_like(local, 1.0 / 3.0), local)
     k = torch.where(at_ev, 1, k)
     mono = monomials(local)
@@ -252,6 +240,44 @@ def _irregular_weights(
     w = torch.cat(parts).index_select(0, inv)
     s_out = torch.cat(sparts).index_select(0, inv) if want_normal else w[:, :0]
     return w, s_out
+
+
+def tile_split(
+    st: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Where ``st`` ``(P, 2)`` lies in the tiling towards the corner ``(0, 0)``.
+
+    Tile ``n`` is ``2^-n <= s + t < 2^{1-n}``; scaled by ``2^{n-1}`` it is split like a face
+    into three sub-triangles away from the corner.
+
+    Returns:
+        ``(at_corner, n, sub, local)``: ``(P,)`` bool ``s = t = 0``; ``(P,)`` int64 tile
+        (>= 1); ``(P,)`` int64 sub-triangle, 0 at ``(1, 0)`` (sub-face 1 of
+        :data:`loopdiff.refine.SUBFACE_MAPS`), 1 at ``(0, 1)`` (sub-face 2), 2 the middle one
+        (sub-face 3, flipped); ``(P, 2)`` the point in that sub-face's own coordinates.  The
+        scalings are exact powers of two, so autograd sees the true chain rule.
+    """
+    sigma = st[:, 0] + st[:, 1]
+    at_corner = sigma <= 0
+    # Two steps avoid overflowing 2^{n-1} itself for sub-normal sigma.
+    _, exponent = torch.frexp(torch.where(at_corner, torch.ones_like(sigma), sigma))
+    n = torch.clamp(1 - exponent.to(torch.int64), min=1)
+    half = (n - 1) // 2
+    f1 = torch.ldexp(torch.ones_like(sigma), half)
+    f2 = torch.ldexp(torch.ones_like(sigma), n - 1 - half)
+    scaled = st * f1[:, None] * f2[:, None]
+    s, t = scaled[:, 0], scaled[:, 1]
+    sub = torch.where(s >= 0.5, 0, torch.where(t >= 0.5, 1, 2))
+    local = torch.where(
+        (sub == 0)[:, None],
+        torch.stack([2 * s - 1, 2 * t], 1),
+        torch.where(
+            (sub == 1)[:, None],
+            torch.stack([2 * s, 2 * t - 1], 1),
+            torch.stack([1 - 2 * s, 1 - 2 * t], 1),
+        ),
+    )
+    return at_corner, n, sub, local
 
 
 def inverse_permutation(perm: torch.Tensor) -> torch.Tensor:

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from .boxspline import DERIVATIVES
-from .evaluate import GroupTables, _grid, inverse_permutation, monomials
+from .evaluate import GroupTables, _grid, inverse_permutation, monomials, tile_split
 from .feature_tables import SUB_SIGN, TILE_TABLES, PolynomialPatch, PowerPatch
 
 __all__ = ["DERIVATIVE_DEPTH", "VERTEX_DEPTH", "PowerTables", "feature_group", "power_weights"]
@@ -105,25 +105,7 @@ def power_weights(
     """
     nrow = len(rows)
     want = scaled and 1 in rows and 2 in rows
-    sigma = st[:, 0] + st[:, 1]
-    at_corner = sigma <= 0
-    _, exponent = torch.frexp(torch.where(at_corner, torch.ones_like(sigma), sigma))
-    n = torch.clamp(1 - exponent.to(torch.int64), min=1)
-    half = (n - 1) // 2
-    f1 = torch.ldexp(torch.ones_like(sigma), half)
-    f2 = torch.ldexp(torch.ones_like(sigma), n - 1 - half)
-    sc = st * f1[:, None] * f2[:, None]  # exact: powers of two
-    s, t = sc[:, 0], sc[:, 1]
-    j = torch.where(s >= 0.5, 0, torch.where(t >= 0.5, 1, 2))
-    local = torch.where(
-        (j == 0)[:, None],
-        torch.stack([2 * s - 1, 2 * t], 1),
-        torch.where(
-            (j == 1)[:, None],
-            torch.stack([2 * s, 2 * t - 1], 1),
-            torch.stack([1 - 2 * s, 1 - 2 * t], 1),
-        ),
-    )
+    at_corner, n, j, local = tile_split(st)
     local = torch.where(at_corner[:, None], torch.full_like(local, 1.0 / 3.0), local)
     j = torch.where(at_corner, 2, j)
     n = torch.where(at_corner, -1, n)  # handled below
