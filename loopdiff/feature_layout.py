@@ -71,7 +71,7 @@ def build_feature_layout(tags: SharpnessTags) -> PatchLayout:
     topo0 = tags.topology
     nv, nf = topo0.num_vertices, topo0.num_faces
 
-    node_child = [np.full(nf, -1, dtype=np.int64)]
+    node_child = np.full(nf, -1, dtype=np.int64)  # grows by four per refined node
     node_a = np.tile(np.identity(2), (nf, 1, 1))
     node_c = np.zeros((nf, 2))
     node_face = np.arange(nf)
@@ -156,8 +156,8 @@ def build_feature_layout(tags: SharpnessTags) -> PatchLayout:
         pos = np.searchsorted(face_ids, work_faces[todo])
         parents = work_nodes[todo]
         kids = num_nodes + 4 * np.arange(todo.size)
-        node_child[0] = np.concatenate([node_child[0], np.full(4 * todo.size, -1, dtype=np.int64)])
-        node_child[0][parents] = kids
+        node_child = np.concatenate([node_child, np.full(4 * todo.size, -1, dtype=np.int64)])
+        node_child[parents] = kids
         pa = _gather(affine_a, parents)
         pc = _gather(affine_c, parents)
         pf = _gather(faces_of_node, parents)
@@ -237,7 +237,7 @@ def build_feature_layout(tags: SharpnessTags) -> PatchLayout:
         num_vertices=nv,
         num_faces=nf,
         virtual=virtual,
-        node_child=node_child[0],
+        node_child=node_child,
         node_leaf=node_leaf,
         leaf_face=all_face[nodes],
         leaf_group=leaf_group,
