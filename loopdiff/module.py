@@ -109,9 +109,10 @@ class LoopSurface(nn.Module):
             ``"edge_and_corner"`` (also interpolate one-face boundary vertices).
 
     The evaluation is exact everywhere, including arbitrarily close to irregular boundary,
-    crease, corner and dart vertices (:mod:`loopdiff.feature_tables`); at such a vertex itself
-    the position and normal are exact and the parametric derivatives are their limits (which
-    vanish or diverge, clamped to the dtype's range, where the vertex is not regular).
+    crease, corner and dart vertices (:mod:`loopdiff.feature_tables`).  At such a vertex itself
+    the position and normal are exact; parametric derivatives do not exist there in general and
+    are, by convention, those at ``2^-16`` from it on the face's diagonal (finite, and equal to
+    the limit where one exists; :data:`loopdiff.feature_eval.DERIVATIVE_DEPTH`).
 
     Raises:
         TopologyError: naming the offending face, edge or vertex (non-manifold edges or
