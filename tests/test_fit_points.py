@@ -182,7 +182,7 @@ def test_foot_points_beyond_an_open_boundary_land_on_the_boundary_curve():
     v[:, 2] = 0.0  # flat: the limit is the unit square region inside the B-spline boundary
     surf = loopdiff.LoopSurface(f)
     x = torch.from_numpy(v)
-    pts = np.array([[0.44, -0.3, 0.05], [1.4, 0.57, -0.02], [0.5, 0.5, 0.1]])
+    pts = np.array([[0.44, -0.3, 0.05], [1.4, 0.57, -0.02], [0.5, 0.5, 0.1], [0.5, -0.2, 0.0]])
     foot = foot_points(surf, x, torch.from_numpy(pts))
     at = surf.evaluate(x, foot.face, foot.uv, order=1)
     p = at.position.numpy()
@@ -192,3 +192,4 @@ def test_foot_points_beyond_an_open_boundary_land_on_the_boundary_curve():
     np.testing.assert_allclose(p[2, :2], [0.5, 0.5], atol=1e-7)
     np.testing.assert_allclose(p[0, :2], [0.44, 0.0], atol=1e-7)
     np.testing.assert_allclose(p[1, :2], [1.0, 0.57], atol=1e-7)
+    np.testing.assert_allclose(p[3, :2], [0.5, 0.0], atol=1e-7)  # past a boundary vertex
