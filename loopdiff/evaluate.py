@@ -38,6 +38,7 @@ __all__ = [
     "leaf_weights",
     "monomials",
     "tile_split",
+    "tile_table_weights",
 ]
 
 #: Exponent standing in for m = ∞ at the extraordinary vertex itself.
@@ -209,7 +210,6 @@ def _irregular_weights(
     tab: GroupTables, st: torch.Tensor, rows: list[int]
 ) -> tuple[torch.Tensor, torch.Tensor]:
     assert tab.tiles is not None and tab.tangents is not None
-    nrow = len(rows)
     want_normal = 1 in rows and 2 in rows
     at_ev, n, sub, local = tile_split(st)
     k = torch.tensor([0, 2, 1], device=st.device)[sub]  # this module's sub-tile order
@@ -220,15 +220,9 @@ def _irregular_weights(
     shallow = (n <= TABLE_TILES) & ~at_ev
     # Shallow tiles: one table product per (k, n); their derivatives need no rescaling.
     key = torch.where(shallow, k * TABLE_TILES + (n - 1), -1)
-    sels, parts, sparts = [], [], []
-    for kk in torch.unique(key[shallow]).tolist():
-        sel = torch.nonzero(key == kk).squeeze(1)
-        table = tab.tiles[kk // TABLE_TILES, kk % TABLE_TILES][:, rows].reshape(25, -1)
-        wk = (mono[sel] @ table).view(sel.numel(), nrow, tab.size)
-        sels.append(sel)
-        parts.append(wk)
-        if want_normal:
-            sparts.append(wk[:, [rows.index(1), rows.index(2)]])
+    sels, parts, sparts = tile_table_weights(
+        tab.tiles, TABLE_TILES, mono, key, shallow, rows, tab.size, want_normal
+    )
     deep = torch.nonzero(~shallow).squeeze(1)
     if deep.numel():
         wd, sd = _deep_weights(tab, mono[deep], k[deep], n[deep], at_ev[deep], rows)
@@ -278,6 +272,34 @@ def tile_split(
         ),
     )
     return at_corner, n, sub, local
+
+
+def tile_table_weights(
+    tiles: torch.Tensor,
+    per_sub: int,
+    mono: torch.Tensor,
+    key: torch.Tensor,
+    mask: torch.Tensor,
+    rows: list[int],
+    size: int,
+    want_pair: bool,
+) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
+    """Weights of the points ``mask`` from precomputed tile tables, one product per table.
+
+    ``tiles[key // per_sub, key % per_sub]`` is the ``(25, D, K)`` table of each point's
+    (sub-tile, tile); ``mono`` its ``(P, 25)`` monomials.  Returns lists ``(points, weights
+    (n, len(rows), K), first-derivative pairs (n, 2, K) if want_pair)``, one entry per table.
+    """
+    sels, parts, sparts = [], [], []
+    for kk in torch.unique(key[mask]).tolist():
+        sel = torch.nonzero(key == kk).squeeze(1)
+        table = tiles[kk // per_sub, kk % per_sub][:, rows].reshape(25, -1)
+        wk = (mono[sel] @ table).view(sel.numel(), len(rows), size)
+        sels.append(sel)
+        parts.append(wk)
+        if want_pair:
+            sparts.append(wk[:, [rows.index(1), rows.index(2)]])
+    return sels, parts, sparts
 
 
 def inverse_permutation(perm: torch.Tensor) -> torch.Tensor:

@@ -30,7 +30,14 @@ import numpy as np
 import torch
 
 from .boxspline import DERIVATIVES
-from .evaluate import GroupTables, _grid, inverse_permutation, monomials, tile_split
+from .evaluate import (
+    GroupTables,
+    _grid,
+    inverse_permutation,
+    monomials,
+    tile_split,
+    tile_table_weights,
+)
 from .feature_tables import SUB_SIGN, TILE_TABLES, PolynomialPatch, PowerPatch
 
 __all__ = ["DERIVATIVE_DEPTH", "VERTEX_DEPTH", "PowerTables", "feature_group", "power_weights"]
@@ -103,7 +110,6 @@ def power_weights(
         ``(W, S)`` as :func:`loopdiff.evaluate.leaf_weights`: ``W`` ``(P, len(rows), K)`` true
         weights, ``S`` ``(P, 2, K)`` the scaled tangent pair (None unless ``scaled``).
     """
-    nrow = len(rows)
     want = scaled and 1 in rows and 2 in rows
     at_corner, n, j, local = tile_split(st)
     local = torch.where(at_corner[:, None], torch.full_like(local, 1.0 / 3.0), local)
@@ -113,15 +119,9 @@ def power_weights(
 
     shallow = (n <= TILE_TABLES) & ~at_corner
     key = torch.where(shallow, j * TILE_TABLES + (n - 1), -1)
-    sels, parts, sparts = [], [], []
-    for kk in torch.unique(key[shallow]).tolist():
-        sel = torch.nonzero(key == kk).squeeze(1)
-        table = tab.tiles[kk // TILE_TABLES, kk % TILE_TABLES][:, rows].reshape(25, -1)
-        wk = (mono[sel] @ table).view(sel.numel(), nrow, tab.size)
-        sels.append(sel)
-        parts.append(wk)
-        if want:
-            sparts.append(wk[:, [rows.index(1), rows.index(2)]])
+    sels, parts, sparts = tile_table_weights(
+        tab.tiles, TILE_TABLES, mono, key, shallow, rows, tab.size, want
+    )
     corner = torch.nonzero(at_corner).squeeze(1)
     if corner.numel():
         # At the corner: exact position, derivatives from DERIVATIVE_DEPTH, normal from the
