@@ -391,16 +391,10 @@ def cmd_info(args: argparse.Namespace, out: _Output) -> int:
     except InputError as exc:
         say(f"valid: no: {exc.problem}")
         raise
-    say(f"valid: yes ({_validity(stats['boundary_loops'])})")
+    from .repair import validity
+
+    say(f"valid: yes ({validity(stats['boundary_loops'])})")
     return 0
-
-
-def _validity(loops: int) -> str:
-    """What a valid mesh is, for ``valid: yes (...)``: closed, or open with its loop count."""
-    if loops == 0:
-        return "closed, manifold, consistently oriented"
-    plural = "s" if loops != 1 else ""
-    return f"open: {loops} boundary loop{plural}; manifold, consistently oriented"
 
 
 def _open_manifold(verts: np.ndarray, faces: np.ndarray) -> bool:
@@ -436,19 +430,9 @@ def cmd_repair(args: argparse.Namespace, out: _Output) -> int:
         raise InputError(args.mesh, "no faces left after repair (every face was degenerate)")
     path = save_mesh(to_trimesh(fixed.vertices, fixed.faces), args.output)
     out.say(f"repaired {args.mesh} -> {path}")
-    # The validity line is the CLI's own, as in `info` (LoopSurface accepts open meshes too).
-    lines = report.summary(examples=10 if out.verbose else 0).splitlines()
-    if lines and lines[-1].startswith("valid:"):
-        lines.pop()
-    try:
-        _surface(str(path), fixed.vertices, fixed.faces)
-        ready, validity = True, f"valid: yes ({_validity(report.boundary_loops)})"
-    except InputError as exc:
-        ready, validity = False, f"valid: no: {exc.problem}"
-    out.say("\n".join([*lines, validity]))
+    out.say(report.summary(examples=10 if out.verbose else 0))
     if args.json is not None:
         data = {"input": str(args.mesh), "output": str(path), **report.to_dict()}
-        data["loop_surface_ready"] = ready
         out.say(f"wrote {save_json(data, args.json)}")
     return 0
 

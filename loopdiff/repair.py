@@ -48,7 +48,7 @@ from scipy.spatial import cKDTree
 from .errors import TopologyError
 from .topology import MeshTopology
 
-__all__ = ["RepairReport", "RepairedMesh", "boundary_loops", "repair_mesh"]
+__all__ = ["RepairReport", "RepairedMesh", "boundary_loops", "repair_mesh", "validity"]
 
 # A face is flat to rounding when its height is below this multiple of its longest edge.
 _FLAT_TO_ROUNDING = 8 * float(np.finfo(np.float64).eps)
@@ -62,6 +62,15 @@ DROP_REASONS = (
     "zero_area",
     "non_manifold",
 )
+
+
+def validity(boundary_loops: int) -> str:
+    """What a valid control mesh is, for ``valid: yes (...)`` lines: closed, or open with its
+    number of boundary loops (:class:`~loopdiff.LoopSurface` evaluates both)."""
+    if boundary_loops == 0:
+        return "closed, manifold, consistently oriented"
+    plural = "s" if boundary_loops != 1 else ""
+    return f"open: {boundary_loops} boundary loop{plural}; manifold, consistently oriented"
 
 
 @dataclass
@@ -210,11 +219,8 @@ class RepairReport:
             f"result: {self.components} components, {self.boundary_edges} boundary edges in "
             f"{self.boundary_loops} loops",
         ]
-        if self.loop_surface_ready and self.closed:
-            lines.append("valid: yes (closed, manifold, consistently oriented)")
-        elif self.loop_surface_ready:
-            loops = f"{self.boundary_loops} boundary loop{'s' if self.boundary_loops != 1 else ''}"
-            lines.append(f"valid: yes (open: {loops}; manifold, consistently oriented)")
+        if self.loop_surface_ready:
+            lines.append(f"valid: yes ({validity(self.boundary_loops)})")
         elif self.problem is not None:
             lines.append(f"valid: no: {self.problem}")
         else:
