@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from oracles import boundary_loops
 
 import loopdiff
 from loopdiff import TopologyError
@@ -26,18 +27,6 @@ def _load(name: str, process: bool = True) -> tuple[np.ndarray, np.ndarray]:
         pytest.skip(f"{path} not found (see ../shared/data)")
     mesh = trimesh.load(path, process=process, force="mesh")
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-
-
-def _boundary_neighbours(faces: np.ndarray, nv: int) -> dict[int, list[int]]:
-    """Each boundary vertex's two boundary neighbours (edges used by one face)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    key, count = np.unique(e[:, 0] * nv + e[:, 1], return_counts=True)
-    out: dict[int, list[int]] = {}
-    for k in key[count == 1]:
-        a, b = int(k // nv), int(k % nv)
-        out.setdefault(a, []).append(b)
-        out.setdefault(b, []).append(a)
-    return out
 
 
 def _decimated_bunny(target: int) -> tuple[np.ndarray, np.ndarray]:
@@ -55,10 +44,12 @@ def _check_open_mesh(v: np.ndarray, f: np.ndarray) -> None:
     assert tris.shape == (16 * len(f), 3)
     assert torch.isfinite(pts).all() and torch.isfinite(nrm).all()
     assert torch.allclose(nrm.norm(dim=1), torch.ones(len(nrm), dtype=nrm.dtype))
-    nbrs = _boundary_neighbours(f, len(v))
-    assert nbrs, "expected an open mesh"
-    b = np.array(sorted(nbrs))
-    mask = np.array([v[nbrs[i][0]] + 4 * v[i] + v[nbrs[i][1]] for i in b]) / 6
+    loops = boundary_loops(f)
+    assert loops, "expected an open mesh"
+    b = np.concatenate(loops)
+    prev = np.concatenate([np.roll(loop, 1) for loop in loops])
+    succ = np.concatenate([np.roll(loop, -1) for loop in loops])
+    mask = (v[prev] + 4 * v[b] + v[succ]) / 6
     grid = surf.tessellation(2)
     diag = np.linalg.norm(v.max(0) - v.min(0))
     got = pts.numpy()[grid.vertex_point[b]]
