@@ -31,6 +31,7 @@ __all__ = [
     "coefficients",
     "derivative_matrix",
     "evaluate_numpy",
+    "monomials_numpy",
 ]
 
 #: Exponents ``(p, q)`` of the monomials ``s^p t^q`` of total degree <= 4.
@@ -186,6 +187,10 @@ def evaluate_numpy(
     s: np.ndarray, t: np.ndarray, derivative: tuple[int, int] = (0, 0)
 ) -> np.ndarray:
     """Basis weights ``(..., 12)`` at local parameters ``(s, t)`` (reference implementation)."""
+    return monomials_numpy(s, t) @ (derivative_matrix(*derivative) @ _BASE)
+
+
+def monomials_numpy(s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``(..., 15)`` values of the :data:`MONOMIALS` ``s^p t^q`` at ``(s, t)``."""
     s, t = np.asarray(s, dtype=float), np.asarray(t, dtype=float)
-    mono = np.stack([s**p * t**q for p, q in MONOMIALS], axis=-1)
-    return mono @ (derivative_matrix(*derivative) @ _BASE)
+    return np.stack([s**p * t**q for p, q in MONOMIALS], axis=-1)

@@ -119,14 +119,10 @@ def _dyadic_limit_rows(mesh: LocalMesh, levels: int) -> tuple[np.ndarray, np.nda
     return uv[sel], rows[sel].toarray()
 
 
-def _monomials(uv: np.ndarray) -> np.ndarray:
-    return np.stack([uv[:, 0] ** p * uv[:, 1] ** q for p, q in boxspline.MONOMIALS], axis=1)
-
-
 def _polynomial(key: tuple) -> PolynomialPatch:
     mesh = local_mesh(key)
     uv, rows = _dyadic_limit_rows(mesh, 3)
-    mono = _monomials(uv)
+    mono = boxspline.monomials_numpy(uv[:, 0], uv[:, 1])
     coeff, *_ = np.linalg.lstsq(mono, rows, rcond=None)
     residual = float(np.abs(mono @ coeff - rows).max())
     if residual > _POLY_TOLERANCE:
@@ -137,10 +133,6 @@ def _polynomial(key: tuple) -> PolynomialPatch:
     coeff[np.abs(coeff) < 1e-14] = 0.0  # exact zeros stay zero (weights are small rationals)
     table = np.stack([boxspline.derivative_matrix(a, b) @ coeff for a, b in boxspline.DERIVATIVES])
     return PolynomialPatch(table)
-
-
-def _matrix_power(m: np.ndarray, k: int) -> np.ndarray:
-    return np.linalg.matrix_power(m, k)
 
 
 def _power(key: tuple) -> PowerPatch:
@@ -230,7 +222,6 @@ def _power(key: tuple) -> PowerPatch:
 @cache
 def patch_table(key: tuple) -> PolynomialPatch | PowerPatch:
     """Tables of the patch of a resolved neighbourhood key (cached)."""
-    _size, _faces, _sharp, _corner_tags, _rules, _boundary = key
     mesh = local_mesh(key)
     level = prepare_level(mesh.tags)
     nb = face_neighbourhood(level, mesh.tile, 0)
