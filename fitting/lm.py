@@ -81,10 +81,14 @@ def solve_lm(
 ) -> LMResult:
     """Minimise ``Σ_t Σ_rows w (A X − b)²`` over ``X`` with optimistix.
 
-    The unknowns are rescaled by the column norms of the Jacobian (Jacobi preconditioning by a
-    change of variables: vertices seen by many points and vertices only held by the smoothness
-    term get comparable scales), and each linear solve is LSMR on the Jacobian itself (better
-    conditioned than CG on the normal equations).  The residual is linear in ``X``, so one
+    The unknowns are changed to ``y_v = M_v^½ x_v`` with ``M_v`` the vertex's 3×3 diagonal block
+    of ``JᵀJ`` (block-Jacobi preconditioning: vertices seen by many points and vertices only
+    held by the smoothness term get comparable scales, and so do the stiff normal and the soft
+    tangential directions of each vertex), and each linear solve is LSMR on the Jacobian itself
+    (better conditioned than CG on the normal equations).  On the bunny scan (2,000 faces) the
+    earlier scalar column scaling left each truncated solve short of the inner minimum and the
+    outer iterations converged linearly (7.8e-4 after 5 iterations); whitened, 5 iterations
+    reach 7.1e-4, as a 3,000-step solve to 1e-10 did.  The residual is linear in ``X``, so one
     Gauss–Newton step from the current vertices solves it; ``max_steps=2`` confirms it.
 
     Args:
@@ -98,7 +102,6 @@ def solve_lm(
     """
     _, jnp, lx, optx = _jax()
     diag = terms.diag
-    column = np.zeros(len(vertices))
     packed = []
     for t in terms.terms:
         rows = -(-len(t["index"]) // 1024) * 1024  # pad rows too, for the compilation cache
@@ -112,10 +115,7 @@ def solve_lm(
                 **({"normal": jnp.asarray(p["normal"])} if "normal" in t else {}),
             }
         )
-        np.add.at(
-            column, t["index"].ravel(), (t["value"] ** 2 * (t["weight"] / diag**2)[:, None]).ravel()
-        )
-    scale = 1.0 / np.sqrt(np.maximum(column, column.max() * 1e-12))
+    root, inverse_root = _block_jacobi(terms, len(vertices))
     linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
     if method == "lm":
         solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear)
@@ -123,12 +123,12 @@ def solve_lm(
         solver = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=linear)
     else:
         raise ValueError(f"method must be 'gn' or 'lm', got {method!r}")
-    args = (packed, diag, jnp.asarray(scale)[:, None])
-    y0 = jnp.asarray(vertices / scale[:, None])
+    args = (packed, diag, jnp.asarray(inverse_root))
+    y0 = jnp.asarray(np.einsum("vij,vj->vi", root, vertices))
     sol = optx.least_squares(
         _scaled_residual, solver, y0, args=args, max_steps=max_steps, throw=False
     )
-    x = np.asarray(sol.value) * scale[:, None]
+    x = np.einsum("vij,vj->vi", inverse_root, np.asarray(sol.value))
     # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s).
     import torch
 
@@ -139,5 +139,36 @@ def solve_lm(
 
 
 def _scaled_residual(y: Any, args: Any) -> Any:
-    packed, diag, scale = args
-    return _residual(y * scale, (packed, diag))
+    import jax.numpy as jnp
+
+    packed, diag, inverse_root = args
+    return _residual(jnp.einsum("vij,vj->vi", inverse_root, y), (packed, diag))
+
+
+def _block_jacobi(terms: LinearTerms, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(M^½, M^-½)``, each ``(V, 3, 3)``, of the 3×3 diagonal blocks ``M_v`` of ``JᵀJ``.
+
+    A point-to-plane row constrains a vertex only along the foot point's normal, so a vertex's
+    block is strongly anisotropic: stiff across the surface, soft along it (only the small
+    point-to-point weight and the smoothness hold it there).  A scalar scale per vertex leaves
+    that anisotropy (a condition number of ~1/point-weight) to the Krylov solver, whose
+    truncated solves then made every outer iteration fall short of the inner minimum; with the
+    variables changed to ``y_v = M_v^½ x_v`` every block of the scaled normal matrix is ``I``.
+    """
+    blocks = np.zeros((num_vertices, 3, 3))
+    eye = np.eye(3)
+    for t in terms.terms:
+        coef = t["value"] ** 2 * (t["weight"] / terms.diag**2)[:, None]  # (R, K)
+        if "normal" in t:
+            nn = t["normal"][:, :, None] * t["normal"][:, None, :]  # (R, 3, 3)
+            np.add.at(
+                blocks, t["index"].ravel(), (coef[:, :, None, None] * nn[:, None]).reshape(-1, 3, 3)
+            )
+        else:
+            scalar = np.bincount(t["index"].ravel(), coef.ravel(), minlength=num_vertices)
+            blocks += scalar[:, None, None] * eye
+    lam, q = np.linalg.eigh(blocks)
+    lam = np.maximum(lam, max(float(lam.max()), 1e-300) * 1e-12)
+    root = np.einsum("vij,vj,vkj->vik", q, np.sqrt(lam), q)
+    inverse_root = np.einsum("vij,vj,vkj->vik", q, 1.0 / np.sqrt(lam), q)
+    return root, inverse_root

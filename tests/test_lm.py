@@ -1,0 +1,64 @@
+"""The optimistix inner solve against a dense least-squares oracle (numpy ``lstsq``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+import loopdiff
+from fitting.lm import solve_lm
+from fitting.objective import FitWeights, build_terms, thin_plate_rows
+from fitting.projection import foot_points
+
+
+def _dense(terms, num_vertices):
+    """``(J, r0)`` with ``residual(X) = J vec(X) − r0`` (``vec`` row-major over ``(V, 3)``)."""
+    rows, rhs = [], []
+    for t in terms.terms:
+        s = np.sqrt(t["weight"]) / terms.diag
+        for r in range(len(t["index"])):
+            a = np.zeros((num_vertices, 3))
+            if "normal" in t:
+                for k, val in zip(t["index"][r], t["value"][r], strict=True):
+                    a[k] += s[r] * val * t["normal"][r]
+                rows.append(a.ravel())
+                rhs.append(s[r] * t["normal"][r] @ t["target"][r])
+            else:
+                for c in range(3):
+                    a = np.zeros((num_vertices, 3))
+                    for k, val in zip(t["index"][r], t["value"][r], strict=True):
+                        a[k, c] += s[r] * val
+                    rows.append(a.ravel())
+                    rhs.append(s[r] * t["target"][r, c])
+    return np.array(rows), np.array(rhs)
+
+
+@pytest.mark.parametrize("point_weight", [1e-3, 1e-5])
+def test_inner_solve_reaches_the_least_squares_minimum(point_weight):
+    # Point-to-plane rows with a small point-to-point weight: each vertex is stiff along the
+    # surface normal and soft along the surface (condition ~ 1/point_weight), the case that
+    # truncated Krylov solves with scalar column scaling used to stop short on.
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    rng = np.random.default_rng(3)
+    v = np.asarray(mesh.vertices) * [1.0, 0.7, 0.5]
+    f = np.asarray(mesh.faces)
+    surf = loopdiff.LoopSurface(f)
+    x = torch.from_numpy(v + 0.02 * rng.standard_normal(v.shape))
+    face = torch.from_numpy(rng.integers(len(f), size=1200))
+    uv = torch.from_numpy(rng.dirichlet([1, 1, 1], 1200)[:, 1:])
+    pts = surf(torch.from_numpy(v), face, uv).numpy() + 0.01 * rng.standard_normal((1200, 3))
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    weights = FitWeights(point=point_weight, thin_plate=1e-5)
+    terms = build_terms(surf, x, pts, foot, weights, 2.0, smooth_rows=thin_plate_rows(surf))
+    jac, rhs = _dense(terms, len(v))
+    exact = np.linalg.lstsq(jac, rhs, rcond=None)[0].reshape(-1, 3)
+    best = float(terms.torch_loss(torch.from_numpy(exact)))
+    # Solved to convergence, the scaled JAX residual has the oracle's minimizer ...
+    tight = solve_lm(terms, x.numpy(), lsmr_tol=1e-12, lsmr_steps=5000)
+    assert np.abs(tight.vertices - exact).max() <= 1e-7 * np.abs(exact).max()
+    # ... and with the default (truncated) solve the loss is within 1e-5 of the minimum (the
+    # earlier scalar scaling stopped 7e-5 and 5e-4 above it for these two weights).
+    sol = solve_lm(terms, x.numpy())
+    assert best <= sol.loss <= best * (1 + 1e-5)
