@@ -8,6 +8,11 @@
   target's, with a force that grows with the distance.  The distance transforms of the target
   are fixed, so they are computed once (``scipy.ndimage.distance_transform_edt``, exact and fast
   on the CPU; kornia's is iterative and slow there).
+- :func:`hull_loss`: surface points that project outside a target silhouette, by the distance
+  transform at their pixels.  The image terms only see the fitted silhouette's contour, so a
+  sheet of surface spanning a concavity (between two legs) projects *inside* the fitted
+  silhouette, where they have no gradient; this term pushes each such point back towards the
+  target from every view that sees the gap, and is zero at the truth.
 - :func:`mask_pyramid`: the targets at coarser resolutions (kornia ``build_pyramid``: Gaussian
   blur then a factor-2 bilinear resampling), and :func:`scale_cameras`, the cameras that see the
   same scene at that resolution, for coarse-to-fine fitting.
@@ -26,6 +31,7 @@ from kornia.geometry.camera import PinholeCamera
 __all__ = [
     "distance_loss",
     "distance_transforms",
+    "hull_loss",
     "mask_pyramid",
     "scale_cameras",
     "sigma_schedule",
@@ -65,6 +71,48 @@ def distance_loss(
     ``scale`` (pixels) makes the term independent of the resolution: pass the image width.
     """
     return ((pred * outside + (1.0 - pred) * inside).mean()) / scale
+
+
+def hull_loss(
+    pixels: torch.Tensor,
+    outside: torch.Tensor,
+    scale: float,
+    margin: float = 2.0,
+    delta: float = 1.0,
+) -> torch.Tensor:
+    """Mean over views and points of ``ρ(max(d − margin, 0)) / scale²``: surface points that
+    project clearly outside a target silhouette, by how far outside.
+
+    ``d`` is the ``outside`` distance map (pixels to the nearest target pixel) sampled bilinearly
+    at ``pixels`` ``(N, P, 2)`` (``(column, row)``, integer pixel centres; points off the image
+    take the value at its border).  The mask's edge lies half a pixel beyond its outermost pixel
+    centres and the true contour within another half pixel of that (the mask is quantized), so
+    the true surface has ``d ≤ 1``.  Points within ``margin`` pixels cost nothing: the contour
+    itself is the image terms' business, and the distance map's pixel-grid kinks (its gradient
+    jumps between pixels, and exceeds 1 near the mask's corners) would otherwise roughen it.
+    ``ρ`` is the
+    pseudo-Huber penalty ``2 δ² (√(1 + (r/δ)²) − 1)`` (pixels²): ``r²`` within a pixel or so,
+    ``2 δ r`` beyond, so that a start far outside the target does not flood Adam's gradient
+    statistics with forces that grow with the distance.
+
+    Every point of the true surface projects inside every silhouette (the object lies inside its
+    visual hull), so this term vanishes at the truth and adds no bias; unlike the image terms it
+    also acts on surface that projects *inside* the fitted silhouette, e.g. a sheet bridging the
+    gap between two legs, whose pixels the soft silhouette saturates (no gradient there).
+    """
+    h, w = outside.shape[-2:]
+    grid = torch.stack(
+        (2.0 * pixels[..., 0] / (w - 1) - 1.0, 2.0 * pixels[..., 1] / (h - 1) - 1.0), dim=-1
+    )
+    d = torch.nn.functional.grid_sample(
+        outside[:, None].to(pixels.dtype),
+        grid[:, None],
+        mode="bilinear",
+        padding_mode="border",
+        align_corners=True,
+    )[:, 0, 0]
+    r = torch.relu(d - margin) / delta
+    return (2.0 * delta * delta * (torch.sqrt(1.0 + r * r) - 1.0)).mean() / (scale * scale)
 
 
 def mask_pyramid(masks: torch.Tensor, levels: int) -> list[torch.Tensor]:

@@ -5,6 +5,7 @@ vertices, :meth:`loopdiff.LoopSurface.basis_map`) into every training view with 
 rasterizer (:func:`fitting.raster.soft_silhouettes`) and takes an optimizer step on
 
     loss = w_iou (1 − soft IoU) + w_dist (distance-transform term)
+           + w_hull (surface points projecting outside a target silhouette)
            + w_tp (thin-plate energy of the limit surface) + w_lap (control-mesh Laplacian),
 
 coarse to fine: the first stages see the masks reduced by 4 and 2 (a kornia pyramid, with the
@@ -27,7 +28,7 @@ import json
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,11 +39,12 @@ from kornia.geometry.camera import PinholeCamera
 import loopdiff
 from loopdiff import LoopSurface
 
-from .cameras import camera_image_size, check_cameras_match, check_in_front
+from .cameras import camera_image_size, check_cameras_match, check_in_front, project
 from .raster import hard_silhouettes, iou, soft_silhouettes
 from .silhouette_losses import (
     distance_loss,
     distance_transforms,
+    hull_loss,
     mask_pyramid,
     scale_cameras,
     sigma_schedule,
@@ -62,6 +64,8 @@ FAR_STAGES = ((4, 60), (2, 80), (1, 250))
 _NEAR_IOU = 0.9
 #: Steps over which Adam's rate ramps up at the start of every stage.
 _WARMUP = 15
+#: Fraction of every stage over which the hull term's weight ramps up from zero.
+_HULL_RAMP = 0.5
 
 
 @dataclass
@@ -75,12 +79,23 @@ class SilhouetteWeights:
         thin_plate: thin-plate energy of the limit surface, relative to that of the start.
         laplacian: squared umbrella Laplacian of the control mesh, relative to the start's
             mean squared edge length.
+        hull: the rendered surface points' squared distances outside the target silhouettes,
+            in image widths (:func:`fitting.silhouette_losses.hull_loss`; the values are
+            squares of small fractions, hence the large weight).  Zero at the truth; it carves
+            surface that bridges a concavity seen from some view (between legs, under a chin),
+            where the image terms have no gradient.  Spot from an icosphere (12 views, 256²):
+            held-out IoU 0.967 without it, 0.970 with it.  A margin of 2 px and a ramp-in
+            over each stage keep it from slowing fits that start far outside (a sphere from a
+            third too large: IoU 0.975 after 80 steps, 0.989 without the term); a tighter
+            margin (½ px) gave Spot 0.974 but shrank that sphere by 1 % (pixel quantization
+            of the masks pushes true contour points inward).
     """
 
     iou: float = 1.0
     distance: float = 1.0
     thin_plate: float = 0.002
     laplacian: float = 0.0
+    hull: float = 1e4
 
 
 @dataclass
@@ -382,9 +397,11 @@ def fit_silhouettes(
                 # Adam divides every coordinate's step by its own gradient scale, so vertices that
                 # no silhouette sees (tiny gradients from the regularizers) would move as far as
                 # contour vertices and crumple the start.  An eps at a tenth of the typical
-                # contour gradient keeps small gradients' steps proportionally small.
+                # contour gradient keeps small gradients' steps proportionally small.  (The
+                # contour gradient of the image terms alone: the hull term's is large while the
+                # start sticks far out, and an eps from it would stall the fit once it is in.)
                 optimizer.zero_grad()
-                loss0, _ = _loss(x, obj, stage, sigma[0], weights)
+                loss0, _ = _loss(x, obj, stage, sigma[0], replace(weights, hull=0.0))
                 loss0.backward()
                 assert x.grad is not None
                 g = x.grad.abs()
@@ -408,7 +425,12 @@ def fit_silhouettes(
                     for group in optimizer.param_groups:
                         group["lr"] = learning_rate * size * 0.5**si * (1.0 - 0.8 * frac) * warm
 
-                loss, soft = _step(method, optimizer, x, obj, stage, s, weights)
+                # The hull term ramps in over the first half of a stage: while the start sticks
+                # far out its forces are large, and Adam's second moments would remember them
+                # long after (a sphere started a third too large then crawled to its size).
+                ramp = min(1.0, k / max(1.0, _HULL_RAMP * steps))
+                w_k = replace(weights, hull=weights.hull * ramp) if weights.hull else weights
+                loss, soft = _step(method, optimizer, x, obj, stage, s, w_k)
                 step += 1
                 entry = {
                     "iteration": step,
@@ -527,6 +549,9 @@ def _loss(
     loss = w.iou * iou_term
     if w.distance:
         loss = loss + w.distance * distance_loss(sil, stage.outside, stage.inside, stage.width)
+    if w.hull:
+        pix, _ = project(stage.cameras, pts)
+        loss = loss + w.hull * hull_loss(pix, stage.outside, stage.width)
     if w.thin_plate:
         loss = loss + w.thin_plate * obj.thin_plate(x) / obj.tp0
     if w.laplacian:

@@ -11,9 +11,16 @@ import trimesh
 from scipy.ndimage import binary_erosion
 
 import fitting
-from fitting.cameras import camera_sphere
+from fitting.cameras import camera_sphere, project
 from fitting.raster import hard_silhouettes, soft_silhouettes
-from fitting.silhouette_losses import mask_pyramid, scale_cameras, sigma_schedule, soft_iou_loss
+from fitting.silhouette_losses import (
+    distance_transforms,
+    hull_loss,
+    mask_pyramid,
+    scale_cameras,
+    sigma_schedule,
+    soft_iou_loss,
+)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +39,9 @@ def test_fit_recovers_a_spheres_radius_from_its_masks(sphere_views):
         masks,
         cams,
         init=(np.asarray(start.vertices) * 0.4, np.asarray(start.faces)),
-        stages=((1, 80),),
+        # 120 steps: the hull term's ramp-in slows a start this far outside (IoU 0.975 after
+        # 80 steps, 0.989 without the term)
+        stages=((1, 120),),
         eval_every=10,
         learning_rate=3e-3,  # far start: larger steps than the visual-hull default
     )
@@ -79,6 +88,33 @@ def test_contour_gradients_match_finite_differences():
         return soft_silhouettes(x, f, cams, sigma=2.0, backface="contour", eps=1e-9)
 
     assert torch.autograd.gradcheck(render, (v,), eps=1e-6, atol=1e-5)
+
+
+def test_hull_loss_measures_how_far_points_project_outside():
+    mask = torch.zeros(1, 32, 32, dtype=torch.float64)
+    mask[0, 8:24, 8:24] = 1.0  # pixel centres 8..23: the contour is at 7.5 and 23.5
+    outside, _ = distance_transforms(mask)
+    # inside, on the contour, 4 pixels right of the last inside centre, between two centres
+    pix = torch.tensor([[[15.0, 15.0], [23.5, 15.0], [27.0, 15.0], [27.5, 15.0]]])
+    pix.requires_grad_(True)
+    loss = hull_loss(pix, outside, 32.0)
+    # margin 2 px, pseudo-Huber 2(√(1 + r²) − 1) beyond it: r = 4 − 2 and 4.5 − 2
+    rho = [2 * (np.sqrt(1 + r * r) - 1) for r in (2.0, 2.5)]
+    assert float(loss) == pytest.approx(sum(rho) / 4 / 32**2, rel=1e-12)
+    loss.backward()
+    assert pix.grad is not None
+    assert float(pix.grad[0, :2].abs().max()) == 0.0  # no force on points already inside
+    # descent moves the outside points left, towards the square
+    assert float(pix.grad[0, 2, 0]) > 0 and float(pix.grad[0, 3, 0]) > 0
+
+
+def test_hull_loss_is_near_zero_on_the_true_surface(sphere_views):
+    truth, _, cams, masks = sphere_views
+    outside, _ = distance_transforms(masks.double())
+    losses = [float(hull_loss(project(cams, truth * s)[0], outside, 96.0)) for s in (1, 1.05, 1.10)]
+    # the truth projects within a pixel of the masks' edges: inside the 2 px margin, so it costs
+    # nothing; a 5 % larger sphere sticks out by ~1.2 px beyond the masks, 10 % by ~2.4 px
+    assert losses[0] == 0.0 and losses[1] == 0.0 < losses[2]
 
 
 def test_pyramid_cameras_see_the_downsampled_masks(sphere_views):
