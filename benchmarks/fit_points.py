@@ -14,6 +14,11 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
    counts, scored on the same points (exact point-to-triangle distances).
+4. **Coarse to fine**: ``fit_points(coarse_to_fine=1)`` (a 500-face mesh fitted, subdivided to
+   2,000 faces, refitted) against the direct 2,000-face protocol run.
+5. **Foot points** of a million points (the scan, three jittered copies) on a 2,000-face limit
+   surface: cold (tessellation seeds) and warm (previous foot points of a slightly moved
+   surface), chunked.
 
 Without ``shared/data`` the same runs use a synthetic scan (``fitting.synthetic``) instead.
 
@@ -155,7 +160,79 @@ def case_decimation(spec: dict) -> dict | None:
     return out
 
 
-CASES = {"protocol": case_protocol, "method": case_method, "decimation": case_decimation}
+def case_coarse_to_fine(spec: dict) -> dict:
+    """``fit_points`` with ``coarse_to_fine=1``: a ~500-face mesh built and fitted, subdivided
+    to 2,000 faces, refitted (defaults otherwise)."""
+    import fitting
+
+    pts, diag, _ = _scan(spec["quick"])
+    t0 = time.perf_counter()
+    res = fitting.fit_points(pts, faces=spec["faces"], coarse_to_fine=spec["levels"])
+    wall = time.perf_counter() - t0
+    assert res.distances is not None
+    data_diag = float(res.metrics["diagonal"])
+    curve = [
+        {"seconds": h["seconds"], "rms": h["rms"] * data_diag / diag, "iteration": h["iteration"]}
+        for h in res.history
+    ]
+    return {
+        "faces": len(res.faces),
+        "wall_seconds": wall,
+        "init_seconds": res.metrics["init_seconds"],
+        "stages": res.metrics["stages"],
+        "curve": curve,
+        **_rms(res.distances, diag),
+        "peak_mb": _peak_mb(),
+    }
+
+
+def case_foot_points(spec: dict) -> dict:
+    """Exact foot points of ~1M points on a 2,000-face limit surface: cold (KD-tree seeds from
+    the tessellation only) and warm (also seeded by the previous foot points, as in a fit)."""
+    import torch
+
+    import fitting
+    from fitting.init import initial_mesh
+    from loopdiff import LoopSurface
+
+    pts, _, _ = _scan(spec["quick"])
+    v, f = initial_mesh(pts, faces=2000)
+    rng = np.random.default_rng(0)
+    copies = -(-spec["points"] // len(pts))
+    diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    many = np.concatenate(
+        [pts + 2e-3 * diag * rng.standard_normal(pts.shape) for _ in range(copies)]
+    )
+    many = torch.from_numpy(many[: spec["points"]])
+    surf = LoopSurface(f)
+    x = torch.from_numpy(v)
+    surf(x, torch.zeros(1, dtype=torch.int64), torch.full((1, 2), 0.3))  # build tables first
+    t0 = time.perf_counter()
+    cold = fitting.foot_points(surf, x, many, tolerance=1e-7)
+    t_cold = time.perf_counter() - t0
+    moved = x + 1e-3 * diag * torch.from_numpy(rng.standard_normal(tuple(x.shape)))
+    t0 = time.perf_counter()
+    warm = fitting.foot_points(surf, moved, many, previous=cold, tolerance=1e-7)
+    t_warm = time.perf_counter() - t0
+    return {
+        "points": len(many),
+        "control_faces": len(f),
+        "cold_seconds": t_cold,
+        "warm_seconds": t_warm,
+        "cold_converged": float(cold.converged.double().mean()),
+        "warm_converged": float(warm.converged.double().mean()),
+        "torch_threads": torch.get_num_threads(),
+        "peak_mb": _peak_mb(),
+    }
+
+
+CASES = {
+    "protocol": case_protocol,
+    "method": case_method,
+    "decimation": case_decimation,
+    "foot_points": case_foot_points,
+    "coarse_to_fine": case_coarse_to_fine,
+}
 
 
 def _run_case(kind: str, spec: dict) -> object:
@@ -281,6 +358,28 @@ def main() -> None:
             ours = proto.get(n)
             ours_s = f"{ours['rms_every_10th']:.3e}" if ours else "-"
             print(f"{n:>5}  {ours_s:>26}  {d['rms_every_10th']:.3e}")
+
+    # 4. coarse to fine against the direct fit (the protocol's 2,000-face run)
+    c2f = _run_case("coarse_to_fine", {"quick": quick, "faces": 2000, "levels": 1})
+    report["coarse_to_fine"] = c2f
+    direct = proto["2000"]
+    print(
+        f"\ncoarse to fine ({' -> '.join(str(st['faces']) for st in c2f['stages'])} faces, "
+        f"{' + '.join(str(st['iterations']) for st in c2f['stages'])} its): "
+        f"{c2f['wall_seconds']:.1f} s wall, RMS {c2f['rms_every_10th']:.3e} every 10th; "
+        f"direct {direct['faces']} faces: {direct['wall_seconds']:.1f} s, "
+        f"{direct['rms_every_10th']:.3e}"
+    )
+
+    # 5. foot points of a million points
+    fp = _run_case("foot_points", {"quick": quick, "points": 100_000 if quick else 1_000_000})
+    report["foot_points"] = fp
+    print(
+        f"\nfoot points of {fp['points']:,} points on a {fp['control_faces']}-face limit surface: "
+        f"{fp['cold_seconds']:.1f} s cold ({100 * fp['cold_converged']:.2f} % converged), "
+        f"{fp['warm_seconds']:.1f} s warm ({100 * fp['warm_converged']:.2f} %), "
+        f"peak {fp['peak_mb']:.0f} MB"
+    )
 
     out = RESULTS / ("fit_points_quick.json" if quick else "fit_points.json")
     out.write_text(json.dumps(report, indent=1))

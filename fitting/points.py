@@ -91,6 +91,8 @@ def fit_points(
     outdir: str | os.PathLike[str] | None = None,
     resume: str | os.PathLike[str] | None = None,
     progress: bool = False,
+    coarse_to_fine: int = 0,
+    write_outputs: bool = True,
 ) -> FitResult:
     """Fit the limit surface of a Loop control mesh to ``points``.
 
@@ -115,10 +117,42 @@ def fit_points(
         outdir: write checkpoints and, at the end, the outputs (:func:`save_fit`) here.
         resume: a checkpoint (``checkpoint.npz``) to continue from.
         progress: show a tqdm progress bar with the current RMS.
+        coarse_to_fine: fit a control mesh with ``4**coarse_to_fine`` times fewer faces first
+            (or ``init`` as given), then Loop-subdivide it (:func:`loopdiff.subdivide`: the
+            limit surface stays the same) and refit, ``coarse_to_fine`` times; ``iterations``
+            and ``tolerance`` apply to every stage.  The subdivided mesh has regular vertices
+            where the coarse one had faces, so its face count is ``4**k`` times the coarse one.
+            ``resume`` continues at the checkpoint's resolution without further subdividing.
+        write_outputs: with ``outdir``, also write the final outputs (:func:`save_fit`);
+            False: checkpoints only.
 
     Returns:
         :class:`FitResult`.
     """
+    if coarse_to_fine < 0:
+        raise ValueError(f"coarse_to_fine must be >= 0, got {coarse_to_fine}")
+    if coarse_to_fine and resume is None:
+        return _fit_coarse_to_fine(
+            points,
+            init,
+            faces,
+            coarse_to_fine,
+            {
+                "method": method,
+                "iterations": iterations,
+                "weights": weights,
+                "sample": sample,
+                "seed": seed,
+                "tolerance": tolerance,
+                "time_limit": time_limit,
+                "inner_steps": inner_steps,
+                "solver": solver,
+                "learning_rate": learning_rate,
+                "outdir": outdir,
+                "progress": progress,
+                "write_outputs": write_outputs,
+            },
+        )
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     pts = check_points(points)
@@ -264,10 +298,105 @@ def fit_points(
     )
     if outdir is not None:
         _checkpoint(Path(outdir), x_best, f0, history)
-        from .outputs import save_fit
+        if write_outputs:
+            from .outputs import save_fit
 
-        save_fit(result, outdir, points=pts)
+            save_fit(result, outdir, points=pts)
     return result
+
+
+def _fit_coarse_to_fine(
+    points: object,
+    init: tuple[np.ndarray, np.ndarray] | None,
+    faces: int,
+    levels: int,
+    options: dict,
+) -> FitResult:
+    """:func:`fit_points` on a coarse mesh, then ``levels`` times: subdivide, refit.
+
+    The coarse stages see only the fitting subset (their final metrics on all points would be
+    thrown away); the last stage draws the same subset from the same seed.  A time limit or an
+    interrupt in a coarse stage ends the fit there, with metrics on the subset.  Histories are
+    joined on one clock that starts, as in a direct fit, once the initial mesh exists.
+    """
+    pts = check_points(points)
+    t_init = time.perf_counter()
+    if init is None:
+        from .init import initial_mesh
+
+        v, f = initial_mesh(pts, faces=max(faces // 4**levels, 20), seed=options["seed"])
+    else:
+        from .init import mesh_from_user
+
+        v, f = mesh_from_user(*init)
+    init_seconds = time.perf_counter() - t_init
+    sample, seed = options["sample"], options["seed"]
+    subset = pts
+    if sample is not None and len(pts) > sample:
+        rng = np.random.default_rng(seed)  # the draw fit_points makes for the last stage
+        subset = pts[np.sort(rng.choice(len(pts), size=sample, replace=False))]
+    ratio = bounding_box_diagonal(subset) / bounding_box_diagonal(pts)
+    t0 = time.perf_counter()
+    history: list[dict[str, float]] = []
+    stages = []
+    res: FitResult | None = None
+    for stage in range(levels + 1):
+        last = stage == levels
+        elapsed = time.perf_counter() - t0
+        limit = options["time_limit"]
+        opts = {
+            **options,
+            "time_limit": None if limit is None else max(limit - elapsed, 0.0),
+            "write_outputs": False,  # written below, with the joined history
+        }
+        if not last:
+            opts["sample"] = None
+        seen = pts if last else subset
+        res = fit_points(seen, init=(v, f), **opts)
+        done = int(history[-1]["iteration"]) if history else 0
+        scale = 1.0 if last else ratio  # coarse RMS were relative to the subset's diagonal
+        entries = res.history if not history else res.history[1:]  # [0] is the same surface
+        for h in entries:
+            history.append(
+                {
+                    **h,
+                    "iteration": h["iteration"] + done,
+                    "seconds": h["seconds"] + elapsed,
+                    "rms": h["rms"] * scale,
+                    "rms_trimmed": h["rms_trimmed"] * scale,
+                    "max": h["max"] * scale,
+                }
+            )
+        stages.append(
+            {
+                "faces": len(res.faces),
+                "iterations": res.metrics["iterations"],
+                "seconds": res.metrics["seconds"],
+                "status": res.metrics["status"],
+            }
+        )
+        if res.metrics["status"] in ("interrupted", "time") or last:
+            break
+        v, f = loopdiff.subdivide(res.vertices, res.faces, levels=1)
+        v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+    assert res is not None
+    res.history = history
+    res.metrics.update(
+        {
+            "seconds": time.perf_counter() - t0,
+            "iterations": int(history[-1]["iteration"]) if history else 0,
+            "init_seconds": init_seconds,
+            "stages": stages,
+        }
+    )
+    outdir = options["outdir"]
+    if outdir is not None:
+        _checkpoint(Path(outdir), res.vertices, res.faces, history)
+        if options["write_outputs"]:
+            from .outputs import save_fit
+
+            save_fit(res, outdir, points=seen)  # the subset if a coarse stage was the last
+    return res
 
 
 def _trimmed_rms(d: np.ndarray, keep: float = 0.99) -> float:

@@ -597,6 +597,8 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         init = (verts, faces)
     if args.iterations < 1:
         raise InputError(source, f"--iterations must be >= 1, got {args.iterations}")
+    if args.coarse_to_fine < 0:
+        raise InputError(source, f"--coarse-to-fine must be >= 0, got {args.coarse_to_fine}")
     try:
         result = fitting.fit_points(
             points,
@@ -608,6 +610,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             seed=args.seed,
             outdir=args.output,
             progress=not out.quiet,
+            coarse_to_fine=args.coarse_to_fine,
         )
     except ValueError as exc:
         raise InputError(source, str(exc)) from exc
@@ -1014,6 +1017,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--sample", type=int, default=30_000, help="fit on this many random points (0: all)"
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument(
+        "--coarse-to-fine",
+        type=int,
+        default=0,
+        metavar="N",
+        help="fit a mesh with 4^N times fewer faces (or --init) first, then N times: "
+        "Loop-subdivide and refit",
+    )
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     p.set_defaults(func=cmd_fit_points)
 

@@ -350,6 +350,13 @@ def test_fit_points(ico: Path) -> None:
     metrics = json.loads((tmp / "fit" / "metrics.json").read_text())["metrics"]
     assert metrics["points"] == 3000 and metrics["fit_points"] == 2000
     assert metrics["rms"] < 1e-2
+    # --coarse-to-fine: the init is the coarse mesh, fitted, subdivided once, refitted
+    args = "fit-points cloud.xyz --init ico.obj --iterations 1 --sample 2000 --method adam"
+    res = run(*args.split(), "--coarse-to-fine", 1, "-o", "fit2", cwd=tmp)
+    assert res.returncode == 0, res.stderr
+    metrics = json.loads((tmp / "fit2" / "metrics.json").read_text())["metrics"]
+    assert metrics["control_faces"] == 4 * len(f)
+    assert [s["faces"] for s in metrics["stages"]] == [len(f), 4 * len(f)]
 
 
 def soup_obj(path: Path, flip: tuple[int, ...] = ()) -> Path:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -193,3 +194,22 @@ def test_foot_points_beyond_an_open_boundary_land_on_the_boundary_curve():
     np.testing.assert_allclose(p[0, :2], [0.44, 0.0], atol=1e-7)
     np.testing.assert_allclose(p[1, :2], [1.0, 0.57], atol=1e-7)
     np.testing.assert_allclose(p[3, :2], [0.5, 0.0], atol=1e-7)  # past a boundary vertex
+
+
+def test_coarse_to_fine_subdivides_and_refits(truth):
+    v, f, pts, start, diag, noise = truth
+    res = fitting.fit_points(pts, init=(start, f), iterations=6, sample=None, coarse_to_fine=1)
+    assert len(res.faces) == 4 * len(f)
+    stages = res.metrics["stages"]
+    assert [s["faces"] for s in stages] == [len(f), 4 * len(f)]
+    assert [h["iteration"] for h in res.history] == list(range(len(res.history)))
+    seconds = [h["seconds"] for h in res.history]
+    assert seconds == sorted(seconds)
+    # Subdivision keeps the limit surface, so the history does not jump at the stage boundary:
+    # the refit starts from the coarse stage's last RMS and only improves on it.
+    rms = [h["rms"] for h in res.history]
+    assert all(b <= a * (1 + 1e-9) for a, b in itertools.pairwise(rms))
+    assert res.metrics["rms"] <= 1.15 * noise / diag
+    fitted, _ = res.surface.tessellate(torch.from_numpy(res.vertices), 2)
+    to_truth = fitting.foot_points(loopdiff.LoopSurface(f), torch.from_numpy(v), fitted).distance
+    assert float(to_truth.pow(2).mean().sqrt()) / diag <= 0.7 * noise / diag
