@@ -277,9 +277,8 @@ def fit_table(quick: bool = False) -> list[dict[str, object]]:
     size = 128 if quick else 256
     plans = [("spot", None, {}), ("stanford-bunny", None, {})]
     if not quick:
-        plans.append(
-            ("spot", "icosphere", {"stages": FAR_STAGES, "learning_rate": 6e-3, "faces": 1280})
-        )
+        far = {"stages": FAR_STAGES, "learning_rate": 6e-3, "faces": 1280}
+        plans += [("spot", "icosphere", far), ("stanford-bunny", "icosphere", far)]
     rows: list[dict[str, object]] = []
     for name, init, kw in plans:
         ref = _reference(name)

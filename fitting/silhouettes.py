@@ -58,7 +58,8 @@ METHODS = ("adam", "lbfgs")
 DEFAULT_STAGES = ((1, 150),)
 #: A schedule for starts far from the target (an icosphere): coarse levels first, larger steps
 #: (use with ``learning_rate=6e-3``; Spot from an icosphere, 12 views at 256²: held-out IoU
-#: 0.967 in these 390 steps, against 0.972 from the visual hull in 150).
+#: 0.970 in these 390 steps (bunny 0.968), against 0.972 (bunny 0.975) from the visual hull in
+#: 150).
 FAR_STAGES = ((4, 60), (2, 80), (1, 250))
 #: Training-view IoU of the start above which the near schedule is used by default.
 _NEAR_IOU = 0.9
