@@ -4,8 +4,9 @@ For fixed foot points the objective is a sum of squares of residuals linear in t
 vertices (:mod:`fitting.objective`).  The residual is written in JAX from the padded sparse rows
 (gathers and a scatter-add when transposed), so JAX can linearize *and transpose* it; a torch
 function behind ``jax.pure_callback`` could not be transposed (DESIGN.md §5).  The linear
-solves are matrix-free: conjugate gradients on the normal equations (``lx.Normal(lx.CG)``), never
-a dense Jacobian (the dense QR default took 46 s on a 6000×900 toy problem here, CG 0.05 s).
+solves are matrix-free: LSMR on the Jacobian (``lx.LSMR``), never a dense Jacobian (the dense
+QR default took 46 s on a 6000×900 toy problem here, a Krylov solve 0.05 s), preconditioned by
+a change of variables that whitens every vertex's 3×3 block of ``JᵀJ`` (:func:`_block_jacobi`).
 
 Shapes are padded to multiples of four so that repeated outer iterations hit JAX's compilation
 cache instead of recompiling.
@@ -85,10 +86,11 @@ def solve_lm(
     of ``JᵀJ`` (block-Jacobi preconditioning: vertices seen by many points and vertices only
     held by the smoothness term get comparable scales, and so do the stiff normal and the soft
     tangential directions of each vertex), and each linear solve is LSMR on the Jacobian itself
-    (better conditioned than CG on the normal equations).  On the bunny scan (2,000 faces) the
-    earlier scalar column scaling left each truncated solve short of the inner minimum and the
-    outer iterations converged linearly (7.8e-4 after 5 iterations); whitened, 5 iterations
-    reach 7.1e-4, as a 3,000-step solve to 1e-10 did.  The residual is linear in ``X``, so one
+    (better conditioned than CG on the normal equations).  On the bunny scan (2,000 faces) a
+    scalar scale per vertex left the truncated solves short of the inner minimum and the
+    shortfall piled up in the outer loop's tail (RMS 7.32e-4 of the diagonal after 16 outer
+    iterations); whitened, the default solve gives what a 3,000-step solve to 1e-10 gives, and
+    7.17e-4 after 16.  The residual is linear in ``X``, so one
     Gauss–Newton step from the current vertices solves it; ``max_steps=2`` confirms it.
 
     Args:
