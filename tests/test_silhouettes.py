@@ -100,7 +100,7 @@ def test_hull_loss_measures_how_far_points_project_outside():
     loss = hull_loss(pix, outside, 32.0)
     # margin 2 px, pseudo-Huber 2(√(1 + r²) − 1) beyond it: r = 4 − 2 and 4.5 − 2
     rho = [2 * (np.sqrt(1 + r * r) - 1) for r in (2.0, 2.5)]
-    assert float(loss) == pytest.approx(sum(rho) / 4 / 32**2, rel=1e-12)
+    assert float(loss.detach()) == pytest.approx(sum(rho) / 4 / 32**2, rel=1e-12)
     loss.backward()
     assert pix.grad is not None
     assert float(pix.grad[0, :2].abs().max()) == 0.0  # no force on points already inside
