@@ -86,6 +86,16 @@ def _rms(distance: np.ndarray, diag: float) -> dict[str, float]:
     }
 
 
+def _curve(res, diag: float) -> list[dict[str, float]]:
+    """``(seconds, rms, iteration)`` per control mesh of a fit, RMS against the reference
+    diagonal (the history's is relative to the data's own bounding box)."""
+    data_diag = float(res.metrics["diagonal"])
+    return [
+        {"seconds": h["seconds"], "rms": h["rms"] * data_diag / diag, "iteration": h["iteration"]}
+        for h in res.history
+    ]
+
+
 # ----------------------------------------------------------------------------------- cases
 def case_protocol(spec: dict) -> dict:
     import fitting
@@ -124,12 +134,7 @@ def case_method(spec: dict) -> dict:
     )
     wall = time.perf_counter() - t0
     assert res.distances is not None
-    data_diag = float(res.metrics["diagonal"])
-    # History RMS is relative to the data's own bounding box; report it against the reference.
-    curve = [
-        {"seconds": h["seconds"], "rms": h["rms"] * data_diag / diag, "iteration": h["iteration"]}
-        for h in res.history
-    ]
+    curve = _curve(res, diag)
     return {
         "method": spec["method"],
         "wall_seconds": wall,
@@ -170,11 +175,7 @@ def case_coarse_to_fine(spec: dict) -> dict:
     res = fitting.fit_points(pts, faces=spec["faces"], coarse_to_fine=spec["levels"])
     wall = time.perf_counter() - t0
     assert res.distances is not None
-    data_diag = float(res.metrics["diagonal"])
-    curve = [
-        {"seconds": h["seconds"], "rms": h["rms"] * data_diag / diag, "iteration": h["iteration"]}
-        for h in res.history
-    ]
+    curve = _curve(res, diag)
     return {
         "faces": len(res.faces),
         "wall_seconds": wall,
