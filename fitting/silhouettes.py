@@ -80,16 +80,16 @@ class SilhouetteWeights:
         thin_plate: thin-plate energy of the limit surface, relative to that of the start.
         laplacian: squared umbrella Laplacian of the control mesh, relative to the start's
             mean squared edge length.
-        hull: the rendered surface points' squared distances outside the target silhouettes,
-            in image widths (:func:`fitting.silhouette_losses.hull_loss`; the values are
-            squares of small fractions, hence the large weight).  Zero at the truth; it carves
-            surface that bridges a concavity seen from some view (between legs, under a chin),
-            where the image terms have no gradient.  Spot from an icosphere (12 views, 256²):
-            held-out IoU 0.967 without it, 0.970 with it.  A margin of 2 px and a ramp-in
-            over each stage keep it from slowing fits that start far outside (a sphere from a
-            third too large: IoU 0.975 after 80 steps, 0.989 without the term); a tighter
-            margin (½ px) gave Spot 0.974 but shrank that sphere by 1 % (pixel quantization
-            of the masks pushes true contour points inward).
+        hull: rendered surface points projecting more than 2 px outside a target silhouette,
+            by how far (pseudo-Huber, in image widths squared, hence the large weight;
+            :func:`fitting.silhouette_losses.hull_loss`).  Zero at the truth; it carves surface
+            that bridges a concavity seen from some view (between legs, under a chin), where
+            the image terms have no gradient.  From icospheres (12 views, 256²): held-out IoU
+            0.967 → 0.970 on Spot.  The margin and a ramp-in over each stage keep it from
+            stalling fits that start far outside (a sphere a third too large: IoU 0.975 after
+            80 steps, 0.989 without the term); a quadratic term with a ½ px margin gave Spot
+            0.974 but shrank or stalled that sphere (the masks' pixel quantization pushes
+            true contour points inward).
     """
 
     iou: float = 1.0
