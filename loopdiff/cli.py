@@ -341,11 +341,12 @@ def _mesh_stats(verts: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
     graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_v, n_v))
     _, labels = connected_components(graph, directed=False)
     hist_vals, hist_counts = np.unique(valence[used], return_counts=True)
-    # Boundary vertices are never extraordinary (LoopSurface's convention), so this count is
-    # meaningful before the mesh is valid and equals the isolated faces once it is.
+    # Irregular vertices: interior ones of valence != 6 and boundary ones of valence != 4 (a
+    # regular boundary vertex has three faces, whose patches are polynomial).  Counted from the
+    # edges alone, so the numbers mean something before the mesh is valid.
     on_boundary = np.zeros(n_v, dtype=bool)
     on_boundary[edges[counts == 1].reshape(-1)] = True
-    extraordinary = used & (valence != 6) & ~on_boundary
+    extraordinary = used & np.where(on_boundary, valence != 4, valence != 6)
     return {
         "vertices": len(verts),
         "unused_vertices": int((~used[: len(verts)]).sum()),
@@ -356,7 +357,7 @@ def _mesh_stats(verts: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
         "boundary_loops": boundary_loops(faces, n_v),
         "non_manifold_edges": int((counts > 2).sum()),
         "valence_histogram": {int(k): int(c) for k, c in zip(hist_vals, hist_counts, strict=True)},
-        "extraordinary_vertices": int((used & (valence != 6)).sum()),
+        "extraordinary_vertices": int(extraordinary.sum()),
         "multi_extraordinary_faces": int((extraordinary[faces].sum(axis=1) >= 2).sum()),
     }
 
@@ -374,8 +375,12 @@ def cmd_info(args: argparse.Namespace, out: _Output) -> int:
     say("valence histogram:")
     for k, c in stats["valence_histogram"].items():
         say(f"  {k:>4}: {c}")
-    say(f"extraordinary vertices (valence != 6): {stats['extraordinary_vertices']}")
-    say(f"boundary edges: {stats['boundary_edges']} (in {stats['boundary_loops']} loops)")
+    say(
+        "extraordinary vertices (valence != 6, on a boundary != 4): "
+        f"{stats['extraordinary_vertices']}"
+    )
+    loops = stats["boundary_loops"]
+    say(f"boundary edges: {stats['boundary_edges']} (in {loops} loop{'' if loops == 1 else 's'})")
     say(f"non-manifold edges: {stats['non_manifold_edges']}")
     say(f"faces with >= 2 extraordinary vertices (isolated): {stats['multi_extraordinary_faces']}")
     if _open_manifold(verts, faces):

@@ -62,7 +62,7 @@ def test_info(ico: Path) -> None:
     assert "valence histogram" in out
     assert "     5: 12" in out and "     6: 30" in out
     assert "vertices: 42" in out and "faces: 80" in out and "components: 1" in out
-    assert "extraordinary vertices (valence != 6): 12" in out
+    assert "extraordinary vertices (valence != 6, on a boundary != 4): 12" in out
     assert "boundary edges: 0 (in 0 loops)" in out and "non-manifold edges: 0" in out
     assert "faces with >= 2 extraordinary vertices (isolated): 0" in out
     assert "valid: yes" in out
@@ -78,6 +78,9 @@ def test_info_open_mesh_is_valid_and_counts_its_loops(
     assert main(["info", str(tmp_path / "open.ply")]) == 0
     out = capsys.readouterr().out
     assert "boundary edges: 6 (in 2 loops)" in out
+    # The 6 rim vertices keep their valence (5 or 6) but are boundary vertices now, irregular
+    # unless of valence 4; 10 of the icosphere's 12 valence-5 vertices are interior: 16.
+    assert "extraordinary vertices (valence != 6, on a boundary != 4): 16" in out
     assert out.rstrip().endswith(
         "valid: yes (open: 2 boundary loops; manifold, consistently oriented)"
     )
@@ -110,7 +113,7 @@ def test_info_non_manifold_and_missing(tmp_path: Path) -> None:
     lines = res.stderr.splitlines()
     assert "loopdiff: error: bad.obj: non-manifold edge (0, 1)" in lines[0]
     # An open mesh, but the non-manifold edge is what makes it invalid.
-    assert "boundary edges: 6 (in 1 loops)" in res.stdout
+    assert "boundary edges: 6 (in 1 loop)" in res.stdout
     assert "valid: no: non-manifold edge (0, 1)" in res.stdout
     assert "valid: yes" not in res.stdout
     assert lines[1] == "loopdiff: error: missing.obj: no such file"
