@@ -46,17 +46,22 @@ def _jax() -> tuple[Any, Any, Any, Any]:
 
 
 def _residual(x: Any, args: Any) -> Any:
-    """Stacked weighted residuals (module level, so JAX's compilation cache is reused)."""
+    """Stacked weighted residuals (module level, so JAX's compilation cache is reused).
+
+    ``packed`` groups terms that share their rows of ``A`` (the tangent and point terms at the
+    same foot points): ``A X`` is gathered once per group, and once transposed (scatter-added).
+    """
     import jax.numpy as jnp
 
     packed, diag = args
     out = []
-    for t in packed:
-        ax = jnp.einsum("rk,rkc->rc", t["value"], x[t["index"]])
-        diff = (ax - t["target"]) / diag
-        if "normal" in t:
-            diff = jnp.sum(diff * t["normal"], axis=1, keepdims=True)
-        out.append((t["sqrt_w"][:, None] * diff).reshape(-1))
+    for g in packed:
+        ax = jnp.einsum("rk,rkc->rc", g["value"], x[g["index"]])
+        for t in g["parts"]:
+            diff = (ax - t["target"]) / diag
+            if "normal" in t:
+                diff = jnp.sum(diff * t["normal"], axis=1, keepdims=True)
+            out.append((t["sqrt_w"][:, None] * diff).reshape(-1))
     return jnp.concatenate(out)
 
 
@@ -104,19 +109,27 @@ def solve_lm(
     """
     _, jnp, lx, optx = _jax()
     diag = terms.diag
-    packed = []
+    packed: list[dict[str, Any]] = []
+    last: dict[str, np.ndarray] | None = None
     for t in terms.terms:
         rows = -(-len(t["index"]) // 1024) * 1024  # pad rows too, for the compilation cache
         p = _pad_rows(t, rows)
-        packed.append(
-            {
-                "index": jnp.asarray(p["index"]),
-                "value": jnp.asarray(p["value"]),
-                "target": jnp.asarray(p["target"]),
-                "sqrt_w": jnp.asarray(np.sqrt(p["weight"])),
-                **({"normal": jnp.asarray(p["normal"])} if "normal" in t else {}),
-            }
-        )
+        part = {
+            "target": jnp.asarray(p["target"]),
+            "sqrt_w": jnp.asarray(np.sqrt(p["weight"])),
+            **({"normal": jnp.asarray(p["normal"])} if "normal" in t else {}),
+        }
+        if last is not None and t["index"] is last["index"] and t["value"] is last["value"]:
+            packed[-1]["parts"].append(part)
+        else:
+            packed.append(
+                {
+                    "index": jnp.asarray(p["index"]),
+                    "value": jnp.asarray(p["value"]),
+                    "parts": [part],
+                }
+            )
+        last = t
     root, inverse_root = _block_jacobi(terms, len(vertices))
     linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
     if method == "lm":
