@@ -29,6 +29,24 @@ def run(*args: object, cwd: Path) -> subprocess.CompletedProcess[str]:
     )
 
 
+def run_mains(
+    calls: list[list[str]], cwd: Path
+) -> tuple[list[int], subprocess.CompletedProcess[str]]:
+    """Run ``main(call)`` for every call in one fresh interpreter (faster than one process per
+    command); returns the exit codes and the process, whose stdout no longer holds the codes."""
+    code = (
+        "import json, sys; from loopdiff.cli import main; "
+        f"codes = [main(c) for c in {calls!r}]; print(json.dumps(codes))"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stderr
+    out, _, last = res.stdout.rstrip("\n").rpartition("\n")
+    res.stdout = out + "\n" if out else ""
+    return json.loads(last), res
+
+
 @pytest.fixture
 def ico(tmp_path: Path) -> Path:
     m = trimesh.creation.icosphere(subdivisions=1)
@@ -99,17 +117,15 @@ def test_info_non_manifold_and_missing(tmp_path: Path) -> None:
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1.0]])
     f = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])  # three faces on edge (0, 1)
     loopdiff.save_mesh(loopdiff.to_trimesh(v, f), tmp_path / "bad.obj")
-    # One interpreter for both files keeps the test fast; the exit codes are main()'s.
-    code = (
-        "import sys; from loopdiff.cli import main; "
-        "a = main(['info', 'bad.obj']); b = main(['info', 'missing.obj']); "
-        "c = main(['tessellate', 'nope.obj', '-l', '1', '-o', 'out.ply']); "
-        "sys.exit(100 * a + 10 * b + c)"
+    codes, res = run_mains(
+        [
+            ["info", "bad.obj"],
+            ["info", "missing.obj"],
+            ["tessellate", "nope.obj", "-l", "1", "-o", "out.ply"],
+        ],
+        tmp_path,
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
-    )
-    assert res.returncode == 222, res.stderr
+    assert codes == [2, 2, 2], res.stderr
     lines = res.stderr.splitlines()
     assert "loopdiff: error: bad.obj: non-manifold edge (0, 1)" in lines[0]
     # An open mesh, but the non-manifold edge is what makes it invalid.
@@ -246,18 +262,16 @@ def test_tessellate_creases_make_a_box_sharp(tmp_path: Path) -> None:
     lines = ["# the cube's edges, as tag_creases finds them", "a,b,sharpness"]
     lines += [f"{a} {b}" if i % 2 else f"{a},{b},inf" for i, (a, b) in enumerate(edges)]
     (tmp_path / "creases.txt").write_text("\n".join(lines) + "\n")
-    # One interpreter for the three runs keeps the test fast; the exit codes are main()'s.
-    code = (
-        "import sys; from loopdiff.cli import main; "
-        "a = main(['tessellate', 'box.obj', '-l', '2', '-o', 'smooth.ply']); "
-        "b = main(['tessellate', 'box.obj', '-l', '2', '--crease-angle', '30', '-o', 'a.ply']); "
-        "c = main(['tessellate', 'box.obj', '-l', '2', '--creases', 'creases.txt', "
-        "'-o', 'f.ply']); sys.exit(100 * a + 10 * b + c)"
+    tess = ["tessellate", "box.obj", "-l", "2"]
+    codes, res = run_mains(
+        [
+            [*tess, "-o", "smooth.ply"],
+            [*tess, "--crease-angle", "30", "-o", "a.ply"],
+            [*tess, "--creases", "creases.txt", "-o", "f.ply"],
+        ],
+        tmp_path,
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
-    )
-    assert res.returncode == 0, res.stderr
+    assert codes == [0, 0, 0], res.stderr
     assert "48 crease edges" in res.stdout
     smooth, by_angle, by_file = (
         loopdiff.load_mesh(tmp_path / name)[0] for name in ("smooth.ply", "a.ply", "f.ply")
@@ -291,15 +305,8 @@ def test_creases_file_errors_name_the_file_and_line(tmp_path: Path) -> None:
         (tmp_path / name).write_text(text)
     cases = [["tessellate", "box.obj", "--creases", n, "-o", "out.ply"] for n in files]
     cases.append(["evaluate", "box.obj", "--creases", "missing.txt", "-p", "p.csv", "-o", "e.csv"])
-    code = (
-        "import sys; from loopdiff.cli import main; "
-        f"codes = [main(c) for c in {cases!r}]; "
-        "print(codes); sys.exit(0 if codes == [2] * len(codes) else 1)"
-    )
-    res = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
-    )
-    assert res.returncode == 0, res.stdout + res.stderr
+    codes, res = run_mains(cases, tmp_path)
+    assert codes == [2] * len(cases), res.stdout + res.stderr
     errors = res.stderr.splitlines()
     assert len(errors) == len(cases), res.stderr
     assert errors[0].startswith("loopdiff: error: words.txt: line 3: vertex ids must be integers")
@@ -372,17 +379,15 @@ def soup_obj(path: Path, flip: tuple[int, ...] = ()) -> Path:
 
 def test_repair_makes_a_soup_one_closed_mesh(tmp_path: Path) -> None:
     soup_obj(tmp_path / "soup.obj", flip=(3, 7))
-    # One interpreter for the three commands keeps the test fast; exit codes are main()'s.
-    code = (
-        "import sys; from loopdiff.cli import main; "
-        "a = main(['info', 'soup.obj']); "
-        "b = main(['repair', 'soup.obj', '-o', 'fixed.ply', '--json', 'report.json']); "
-        "c = main(['info', 'fixed.ply']); sys.exit(100 * a + 10 * b + c)"
+    codes, res = run_mains(
+        [
+            ["info", "soup.obj"],
+            ["repair", "soup.obj", "-o", "fixed.ply", "--json", "report.json"],
+            ["info", "fixed.ply"],
+        ],
+        tmp_path,
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300
-    )
-    assert res.returncode == 0, res.stderr
+    assert codes == [0, 0, 0], res.stderr
     before, after = res.stdout.split("repaired soup.obj -> ")
     # A soup is valid as it is (80 separate open triangles), just not one surface.
     assert "components: 80" in before and "boundary edges: 240 (in 80 loops)" in before
@@ -515,16 +520,8 @@ def test_fit_silhouettes_bad_input_exits_2_names_the_file_and_writes_nothing(
         ["--masks", "masks", "--cameras", "missing.json"],
         ["--masks", "masks", "--cameras", "away.json"],
     ]
-    # One interpreter for every case keeps the test fast; the exit codes are main()'s.
-    code = (
-        "import sys; from loopdiff.cli import main; "
-        f"codes = [main(['fit-silhouettes', *c, '-o', 'fit']) for c in {cases!r}]; "
-        "print(codes); sys.exit(0 if codes == [2] * len(codes) else 1)"
-    )
-    res = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp, capture_output=True, text=True, timeout=300
-    )
-    assert res.returncode == 0, res.stdout + res.stderr
+    codes, res = run_mains([["fit-silhouettes", *c, "-o", "fit"] for c in cases], tmp)
+    assert codes == [2] * len(cases), res.stdout + res.stderr
     lines = [line for line in res.stderr.splitlines() if line.startswith("loopdiff: error:")]
     assert len(lines) == len(cases), res.stderr
     assert lines[0].startswith("loopdiff: error: cams.json: expected 6 masks (one per camera)")
