@@ -65,13 +65,12 @@ def _residual(x: Any, args: Any) -> Any:
     return jnp.concatenate(out)
 
 
-def _pad_rows(t: dict[str, np.ndarray], rows: int) -> dict[str, np.ndarray]:
-    extra = rows - len(t["index"])
-    out = {}
-    for key, val in t.items():
-        pad = [(0, extra)] + [(0, 0)] * (val.ndim - 1)
-        out[key] = np.pad(val, pad)  # zero weight: padded rows contribute nothing
-    return out
+def _pad_rows(val: np.ndarray, rows: int) -> Any:
+    """``val`` padded with zero rows to ``rows``, as a JAX array (padded rows have zero weight,
+    so they contribute nothing)."""
+    import jax.numpy as jnp
+
+    return jnp.asarray(np.pad(val, [(0, rows - len(val))] + [(0, 0)] * (val.ndim - 1)))
 
 
 def solve_lm(
@@ -113,19 +112,18 @@ def solve_lm(
     last: dict[str, np.ndarray] | None = None
     for t in terms.terms:
         rows = -(-len(t["index"]) // 1024) * 1024  # pad rows too, for the compilation cache
-        p = _pad_rows(t, rows)
         part = {
-            "target": jnp.asarray(p["target"]),
-            "sqrt_w": jnp.asarray(np.sqrt(p["weight"])),
-            **({"normal": jnp.asarray(p["normal"])} if "normal" in t else {}),
+            "target": _pad_rows(t["target"], rows),
+            "sqrt_w": _pad_rows(np.sqrt(t["weight"]), rows),
+            **({"normal": _pad_rows(t["normal"], rows)} if "normal" in t else {}),
         }
         if last is not None and t["index"] is last["index"] and t["value"] is last["value"]:
-            packed[-1]["parts"].append(part)
+            packed[-1]["parts"].append(part)  # the same rows of A: gathered once
         else:
             packed.append(
                 {
-                    "index": jnp.asarray(p["index"]),
-                    "value": jnp.asarray(p["value"]),
+                    "index": _pad_rows(t["index"], rows),
+                    "value": _pad_rows(t["value"], rows),
                     "parts": [part],
                 }
             )
