@@ -160,7 +160,6 @@ def fit_points(
     if diag <= 0:
         raise ValueError("points are all identical: there is no surface to fit")
     weights = weights or FitWeights()
-    rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     history: list[dict[str, float]] = []
     start_iter = 0
@@ -181,11 +180,7 @@ def fit_points(
     init_seconds = time.perf_counter() - t_init
     surf = LoopSurface(f0)
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
-    subset = (
-        pts
-        if sample is None or len(pts) <= sample
-        else pts[np.sort(rng.choice(len(pts), size=sample, replace=False))]
-    )
+    subset = _fit_subset(pts, sample, seed)
     sub_t = torch.from_numpy(subset)
     tree = cKDTree(subset)
     smooth = thin_plate_rows(surf) if weights.thin_plate else None
@@ -331,10 +326,7 @@ def _fit_coarse_to_fine(
         v, f = mesh_from_user(*init)
     init_seconds = time.perf_counter() - t_init
     sample, seed = options["sample"], options["seed"]
-    subset = pts
-    if sample is not None and len(pts) > sample:
-        rng = np.random.default_rng(seed)  # the draw fit_points makes for the last stage
-        subset = pts[np.sort(rng.choice(len(pts), size=sample, replace=False))]
+    subset = _fit_subset(pts, sample, seed)  # the subset the last stage's fit_points draws
     ratio = bounding_box_diagonal(subset) / bounding_box_diagonal(pts)
     t0 = time.perf_counter()
     history: list[dict[str, float]] = []
@@ -397,6 +389,15 @@ def _fit_coarse_to_fine(
 
             save_fit(res, outdir, points=seen)  # the subset if a coarse stage was the last
     return res
+
+
+def _fit_subset(pts: np.ndarray, sample: int | None, seed: int) -> np.ndarray:
+    """The points a fit works on: ``sample`` of them drawn without replacement (in their
+    original order), or all of them."""
+    if sample is None or len(pts) <= sample:
+        return pts
+    rng = np.random.default_rng(seed)
+    return pts[np.sort(rng.choice(len(pts), size=sample, replace=False))]
 
 
 def _trimmed_rms(d: np.ndarray, keep: float = 0.99) -> float:
