@@ -21,7 +21,7 @@ import numpy as np
 
 from .objective import LinearTerms
 
-__all__ = ["LMResult", "solve_lm"]
+__all__ = ["LMResult", "load_solver", "solve_lm"]
 
 
 @dataclass
@@ -43,6 +43,12 @@ def _jax() -> tuple[Any, Any, Any, Any]:
     import optimistix as optx
 
     return jax, jnp, lx, optx
+
+
+def load_solver() -> None:
+    """Import JAX, optimistix and lineax and enable float64 (1.5–2 s on this project's
+    2-core machine); :func:`fitting.fit_points` does it before its clock starts."""
+    _jax()
 
 
 def _residual(x: Any, args: Any) -> Any:

@@ -18,6 +18,7 @@ from a checkpoint.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -32,7 +33,7 @@ from scipy.spatial import cKDTree
 import loopdiff
 from loopdiff import LoopSurface
 
-from .lm import solve_lm
+from .lm import load_solver, solve_lm
 from .objective import FitWeights, basis_width, build_terms, laplacian_rows, thin_plate_rows
 from .projection import FootPoints, foot_points
 from .scans import bounding_box_diagonal, check_points
@@ -44,6 +45,10 @@ METHODS = ("lm", "adam", "lbfgs")
 #: a parameter error of 1e-7 changes them by ~1e-14 of a face's size; on the bunny scan the
 #: final metrics took 4.4 s instead of 6.0 s with 1e-9, with the same RMS to 13 digits.
 _FOOT_TOLERANCE = 1e-7
+#: Method "lm": the point-to-point weight is the damping of the tangential motion (see
+#: :func:`_adapt_damping`); it halves after an iteration that lowered the RMS, grows 4× after
+#: one that did not, and stays within these multiples of ``FitWeights.point``.
+_DAMPING_RANGE = (0.1, 100.0)
 
 
 @dataclass
@@ -57,7 +62,8 @@ class FitResult:
         history: one dict per control mesh (the initial one, then one per solve):
             ``iteration`` (solves so far), ``seconds`` (when it was produced), ``loss`` (of the
             solve that produced it), ``rms``, ``rms_trimmed`` (closest 99 % of the points) and
-            ``max`` distances relative to the bounding-box diagonal, on the fitting subset.
+            ``max`` distances relative to the bounding-box diagonal, on the fitting subset, and
+            ``point_weight`` (the point-to-point weight of that solve; see ``adaptive_damping``).
         metrics: final metrics on *all* points: ``rms, mean, max, p95, p99`` (relative), the
             diagonal, counts, time, status (``"converged"``, ``"iterations"``, ``"time"``,
             ``"interrupted"``).
@@ -93,6 +99,7 @@ def fit_points(
     progress: bool = False,
     coarse_to_fine: int = 0,
     write_outputs: bool = True,
+    adaptive_damping: bool = True,
 ) -> FitResult:
     """Fit the limit surface of a Loop control mesh to ``points``.
 
@@ -125,6 +132,9 @@ def fit_points(
             ``resume`` continues at the checkpoint's resolution without further subdividing.
         write_outputs: with ``outdir``, also write the final outputs (:func:`save_fit`);
             False: checkpoints only.
+        adaptive_damping: for ``method="lm"``, adapt the point-to-point weight between outer
+            iterations like Levenberg–Marquardt damping (:func:`_adapt_damping`); False keeps
+            ``weights.point`` fixed.  Adam and L-BFGS always keep it fixed.
 
     Returns:
         :class:`FitResult`.
@@ -151,6 +161,7 @@ def fit_points(
                 "outdir": outdir,
                 "progress": progress,
                 "write_outputs": write_outputs,
+                "adaptive_damping": adaptive_damping,
             },
         )
     if method not in METHODS:
@@ -191,6 +202,12 @@ def fit_points(
     steps = inner_steps or {"lm": 2, "adam": 30, "lbfgs": 20}[method]
     optimizer = _torch_optimizer(method, x, diag, learning_rate, steps)
 
+    damping = weights.point
+    if history and "point_weight" in history[-1]:
+        damping = float(history[-1]["point_weight"])  # resume where the damping was
+    adapt = method == "lm" and adaptive_damping and weights.point > 0
+    if method == "lm":
+        load_solver()  # before the clock, as torch was imported before it
     t0 = time.perf_counter() - (history[-1]["seconds"] if history else 0.0)
     t_x = history[-1]["seconds"] if history else 0.0  # when the current x was produced
     status = "iterations"
@@ -217,6 +234,7 @@ def fit_points(
                         "rms": rms,
                         "rms_trimmed": _trimmed_rms(d) / diag,
                         "max": float(d.max() / diag),
+                        "point_weight": damping,
                     }
                 )
                 if bar is not None and it > 0:
@@ -232,12 +250,16 @@ def fit_points(
             if time_limit is not None and time.perf_counter() - t0 > time_limit:
                 status = "time"
                 break
+            if adapt and len(history) >= 2:
+                damping = _adapt_damping(
+                    damping, history[-1]["rms"] < history[-2]["rms"], weights.point
+                )
             terms = build_terms(
                 surf,
                 x,
                 subset,
                 foot,
-                weights,
+                dataclasses.replace(weights, point=damping),
                 diag,
                 data_tree=tree,
                 smooth_rows=smooth,
@@ -389,6 +411,28 @@ def _fit_coarse_to_fine(
 
             save_fit(res, outdir, points=seen)  # the subset if a coarse stage was the last
     return res
+
+
+def _adapt_damping(weight: float, improved: bool, base: float) -> float:
+    """The next point-to-point weight of a Gauss–Newton fit, from whether the last step helped.
+
+    At exact foot points the residual ``x(f_i, u_i, v_i) − p_i`` is normal to the surface, so
+    the point-to-point term adds nothing normal that the point-to-plane term lacks; tangentially
+    it penalizes moving each surface point away from where it is — a proximal term on the
+    tangential motion, which the point-to-plane rows leave free.  It is therefore the damping of
+    the step, and a fixed weight makes the fit's slow tangential adjustment a linear tail
+    (bunny scan, 2,000 faces, one initial mesh: 6.58e-4 of the data's diagonal after 16 outer
+    iterations with a fixed 1e-3, 7.03e-4 with 1e-2).  As in Levenberg–Marquardt it is lowered
+    while steps succeed and raised when one fails, within ``_DAMPING_RANGE`` times ``base``.
+    Measured there: 6.55e-4 after 13 iterations, 6.49e-4 after 16.  A floor of 0.01 ``base``
+    was no better (6.48e-4 after 16, with the RMS rising at iterations 12 and 13); undoing a
+    step that raised the RMS and retrying it more damped was worse (6.58e-4 after 15): from
+    the same mesh the damped retries raised it too — the RMS is not the robust objective
+    that a step lowers, and the next iteration's weights absorb such a step.
+    """
+    low, high = _DAMPING_RANGE
+    factor = 0.5 if improved else 4.0
+    return float(min(max(weight * factor, base * low), base * high))
 
 
 def _fit_subset(pts: np.ndarray, sample: int | None, seed: int) -> np.ndarray:

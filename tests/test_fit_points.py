@@ -213,3 +213,40 @@ def test_coarse_to_fine_subdivides_and_refits(truth):
     fitted, _ = res.surface.tessellate(torch.from_numpy(res.vertices), 2)
     to_truth = fitting.foot_points(loopdiff.LoopSurface(f), torch.from_numpy(v), fitted).distance
     assert float(to_truth.pow(2).mean().sqrt()) / diag <= 0.7 * noise / diag
+
+
+def test_damping_halves_after_a_better_step_and_grows_after_a_worse_one():
+    adapt = points_module._adapt_damping
+    assert adapt(1e-3, True, 1e-3) == pytest.approx(5e-4)
+    assert adapt(1e-3, False, 1e-3) == pytest.approx(4e-3)
+    low, high = points_module._DAMPING_RANGE
+    assert adapt(1e-3 * low, True, 1e-3) == pytest.approx(1e-3 * low)  # floor
+    assert adapt(1e-3 * high, False, 1e-3) == pytest.approx(1e-3 * high)  # ceiling
+
+
+def test_gauss_newton_adapts_its_tangential_damping_and_resumes_it(truth, tmp_path):
+    _, f, pts, start, _, _ = truth
+    base = fitting.FitWeights().point
+    res = fitting.fit_points(
+        pts, init=(start, f), iterations=4, tolerance=0.0, sample=None, outdir=tmp_path
+    )
+    used = [h["point_weight"] for h in res.history]
+    rms = [h["rms"] for h in res.history]
+    # Each solve's weight follows from whether the solve before it lowered the RMS.
+    expected = [base, base]
+    for i in range(2, len(res.history)):
+        expected.append(points_module._adapt_damping(expected[-1], rms[i - 1] < rms[i - 2], base))
+    assert used == pytest.approx(expected)
+    assert used[-1] < base  # this fit improves at every step, so the damping went down
+    fixed = fitting.fit_points(
+        pts, init=(start, f), iterations=4, tolerance=0.0, sample=None, adaptive_damping=False
+    )
+    assert {h["point_weight"] for h in fixed.history} == {base}
+    adam = fitting.fit_points(pts, init=(start, f), method="adam", iterations=2, sample=None)
+    assert {h["point_weight"] for h in adam.history} == {base}
+    # A resumed fit takes up the damping where the checkpoint left it.
+    more = fitting.fit_points(
+        pts, iterations=5, tolerance=0.0, sample=None, resume=tmp_path / "checkpoint.npz"
+    )
+    nxt = points_module._adapt_damping(used[-1], rms[-1] < rms[-2], base)
+    assert more.history[len(res.history)]["point_weight"] == pytest.approx(nxt)
