@@ -175,17 +175,24 @@ def _block_jacobi(terms: LinearTerms, num_vertices: int) -> tuple[np.ndarray, np
     variables changed to ``y_v = M_v^½ x_v`` every block of the scaled normal matrix is ``I``.
     """
     blocks = np.zeros((num_vertices, 3, 3))
-    eye = np.eye(3)
     for t in terms.terms:
         coef = t["value"] ** 2 * (t["weight"] / terms.diag**2)[:, None]  # (R, K)
+        flat = t["index"].ravel()
         if "normal" in t:
-            nn = t["normal"][:, :, None] * t["normal"][:, None, :]  # (R, 3, 3)
-            np.add.at(
-                blocks, t["index"].ravel(), (coef[:, :, None, None] * nn[:, None]).reshape(-1, 3, 3)
-            )
+            # Σ coef · n nᵀ per vertex, one bincount per entry of the symmetric 3×3 block
+            # (np.add.at over the (R·K, 3, 3) products took 0.35 s of a 0.97 s solve here).
+            n = t["normal"]
+            for i in range(3):
+                for j in range(i, 3):
+                    acc = np.bincount(
+                        flat, (coef * (n[:, i] * n[:, j])[:, None]).ravel(), minlength=num_vertices
+                    )
+                    blocks[:, i, j] += acc
+                    if i != j:
+                        blocks[:, j, i] += acc
         else:
-            scalar = np.bincount(t["index"].ravel(), coef.ravel(), minlength=num_vertices)
-            blocks += scalar[:, None, None] * eye
+            scalar = np.bincount(flat, coef.ravel(), minlength=num_vertices)
+            blocks[:, [0, 1, 2], [0, 1, 2]] += scalar[:, None]
     lam, q = np.linalg.eigh(blocks)
     lam = np.maximum(lam, max(float(lam.max()), 1e-300) * 1e-12)
     root = np.einsum("vij,vj,vkj->vik", q, np.sqrt(lam), q)

@@ -8,7 +8,7 @@ import torch
 import trimesh
 
 import loopdiff
-from fitting.lm import solve_lm
+from fitting.lm import _block_jacobi, solve_lm
 from fitting.objective import FitWeights, build_terms, thin_plate_rows
 from fitting.projection import foot_points
 
@@ -62,3 +62,21 @@ def test_inner_solve_reaches_the_least_squares_minimum(point_weight):
     # earlier scalar scaling stopped 7e-5 and 5e-4 above it for these two weights).
     sol = solve_lm(terms, x.numpy())
     assert best <= sol.loss <= best * (1 + 1e-5)
+
+
+def test_block_jacobi_whitens_the_diagonal_blocks_of_the_normal_matrix():
+    # M_v = the 3×3 diagonal blocks of JᵀJ, from the dense Jacobian; root = M^½, inverse = M^-½.
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    rng = np.random.default_rng(5)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    surf = loopdiff.LoopSurface(f)
+    x = torch.from_numpy(v + 0.05 * rng.standard_normal(v.shape))
+    pts = v[rng.integers(len(v), size=300)] * 1.1 + 0.02 * rng.standard_normal((300, 3))
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    terms = build_terms(surf, x, pts, foot, FitWeights(), 2.0, smooth_rows=thin_plate_rows(surf))
+    jac, _ = _dense(terms, len(v))
+    normal = jac.T @ jac
+    blocks = np.stack([normal[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] for i in range(len(v))])
+    root, inverse = _block_jacobi(terms, len(v))
+    assert np.allclose(root @ root, blocks, rtol=1e-10, atol=1e-12 * np.abs(blocks).max())
+    assert np.allclose(root @ inverse, np.eye(3), atol=1e-8)
