@@ -616,6 +616,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             outdir=args.output,
             progress=not out.quiet,
             coarse_to_fine=args.coarse_to_fine,
+            adaptive_damping=not args.fixed_damping,
         )
     except ValueError as exc:
         raise InputError(source, str(exc)) from exc
@@ -1029,6 +1030,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="fit a mesh with 4^N times fewer faces (or --init) first, then N times: "
         "Loop-subdivide and refit",
+    )
+    p.add_argument(
+        "--fixed-damping",
+        action="store_true",
+        help="--method lm: keep the point-to-point weight fixed instead of adapting it "
+        "between iterations like Levenberg-Marquardt damping",
     )
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     p.set_defaults(func=cmd_fit_points)

@@ -551,3 +551,26 @@ def test_demo_quick_runs_the_main_job(tmp_path: Path) -> None:
         assert (out / "synthetic" / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
     assert "synthetic" in summary and "bunny" not in summary  # --quick skips the bunny
+
+
+def test_fit_points_fixed_damping_reaches_fit_points(ico: Path, monkeypatch) -> None:
+    # The flag only changes an argument of fitting.fit_points: checked in-process, without
+    # paying for JAX's compilation of the lm solve.
+    import fitting
+
+    seen = []
+
+    def fake(points, **kwargs):
+        seen.append(kwargs["adaptive_damping"])
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(fitting, "fit_points", fake)
+    np.savetxt(ico.parent / "few.xyz", np.random.default_rng(1).normal(size=(50, 3)))
+    from loopdiff.cli import main
+
+    for extra in ([], ["--fixed-damping"]):
+        code = main(
+            ["fit-points", str(ico.parent / "few.xyz"), "-o", str(ico.parent / "o")] + extra
+        )
+        assert code != 0  # the fake's ValueError becomes an input error
+    assert seen == [True, False]
