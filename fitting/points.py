@@ -115,7 +115,8 @@ def fit_points(
             always use all points.  On the bunny scan 30k points gave 8.2e-4 (every 10th
             point) against 7.9e-4 with 60k, in half the time.
         seed: makes the subset, the initial mesh and the optimizers reproducible.
-        tolerance: stop when the relative RMS improvement of an iteration is below this.
+        tolerance: stop when the relative RMS improvement of an iteration is at most this (with
+            adaptive damping: of the last two iterations, as one failed step is retried).
         time_limit: stop after this many seconds (checked between iterations).
         inner_steps: optimizer steps per outer iteration for adam (30) and lbfgs (20).
         solver: for ``method="lm"``: optimistix ``"gn"`` (Gauss–Newton) or ``"lm"``
@@ -244,7 +245,7 @@ def fit_points(
                     _checkpoint(Path(outdir), best[1], f0, history)
             if it >= iterations:
                 break
-            if len(history) >= 2 and history[-2]["rms"] - rms < tolerance * history[-2]["rms"]:
+            if _converged([h["rms"] for h in history], tolerance, patience=2 if adapt else 1):
                 status = "converged"
                 break
             if time_limit is not None and time.perf_counter() - t0 > time_limit:
@@ -411,6 +412,17 @@ def _fit_coarse_to_fine(
 
             save_fit(res, outdir, points=seen)  # the subset if a coarse stage was the last
     return res
+
+
+def _converged(rms: list[float], tolerance: float, patience: int) -> bool:
+    """True when the best RMS improved by at most ``tolerance`` (relative) over the last
+    ``patience`` iterations (with ``patience=1``: the last one did not improve by more).
+    Adaptive damping (``patience=2``) may take a step that raises the RMS and recover from it
+    with more damping, so one such step does not end the fit."""
+    if len(rms) <= patience:
+        return False
+    before, now = min(rms[:-patience]), min(rms)
+    return before - now <= tolerance * before
 
 
 def _adapt_damping(weight: float, improved: bool, base: float) -> float:

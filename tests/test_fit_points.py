@@ -250,3 +250,14 @@ def test_gauss_newton_adapts_its_tangential_damping_and_resumes_it(truth, tmp_pa
     )
     nxt = points_module._adapt_damping(used[-1], rms[-1] < rms[-2], base)
     assert more.history[len(res.history)]["point_weight"] == pytest.approx(nxt)
+
+
+def test_convergence_waits_out_one_failed_damped_step():
+    conv = points_module._converged
+    falling, rose = [1.0, 0.5, 0.4], [1.0, 0.5, 0.6]
+    assert not conv(falling, 1e-3, 1) and not conv(falling, 1e-3, 2)
+    assert conv(rose, 1e-3, 1)  # Adam, L-BFGS, fixed damping: one step that did not help
+    assert not conv(rose, 1e-3, 2)  # adaptive damping retries it, more damped
+    assert conv([1.0, 0.5, 0.6, 0.55], 1e-3, 2)  # two steps without a new best
+    assert not conv([1.0, 0.5, 0.6, 0.45], 1e-3, 2)
+    assert not conv([1.0], 0.0, 1)
