@@ -570,7 +570,7 @@ def test_fit_points_fixed_damping_reaches_fit_points(ico: Path, monkeypatch) -> 
 
     for extra in ([], ["--fixed-damping"]):
         code = main(
-            ["fit-points", str(ico.parent / "few.xyz"), "-o", str(ico.parent / "o")] + extra
+            ["fit-points", str(ico.parent / "few.xyz"), "-o", str(ico.parent / "o"), *extra]
         )
         assert code != 0  # the fake's ValueError becomes an input error
     assert seen == [True, False]
