@@ -208,6 +208,21 @@ def _initial(
     return mesh_from_user(*init)
 
 
+def _check_closed(faces: np.ndarray) -> None:
+    """Reject open control meshes: the rasterizer's ``"contour"`` silhouette takes the contour
+    between front- and back-facing triangles, which an open surface seen into does not close
+    (a bowl seen from above: soft-vs-hard IoU 0.28), so its fit would chase a wrong image."""
+    topo = loopdiff.MeshTopology.from_faces(faces, allow_boundary=True)
+    open_h = np.flatnonzero(topo.twin < 0)
+    if open_h.size:
+        h = int(open_h[0])
+        a, b = int(faces[h // 3, h % 3]), int(faces[h // 3, (h + 1) % 3])
+        raise ValueError(
+            f"fit_silhouettes needs a closed control mesh: edge ({a}, {b}) of face {h // 3} is "
+            f"on a boundary ({open_h.size} boundary edges); close the holes first"
+        )
+
+
 # ------------------------------------------------------------------------------ the fit
 class _Stage:
     """Targets, distance maps and cameras of one pyramid level."""
@@ -303,7 +318,8 @@ def fit_silhouettes(
 
     Raises:
         ValueError: bad masks (sizes, empty), cameras that do not match the masks in number or
-            size, an object behind a camera, a bad argument.
+            size, an object behind a camera, an open control mesh (naming a boundary edge), a
+            bad argument.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -334,6 +350,7 @@ def fit_silhouettes(
             learning_rate = learning_rate if learning_rate is not None else saved["learning_rate"]
     else:
         v0, f0 = _initial(init, target, cameras, faces)
+    _check_closed(np.asarray(f0, dtype=np.int64))
     check_in_front(cameras, torch.from_numpy(np.asarray(v0, dtype=np.float64)))
     from .visual_hull import scene_bounds
 

@@ -212,8 +212,8 @@ class MeshTopology:
             h = int(boundary_h[0])
             raise UnsupportedTopologyError(
                 f"the mesh has {boundary_h.size} boundary edges (e.g. edge "
-                f"({int(origin[h])}, {int(dest[h])}) of face {h // 3}); boundaries are not "
-                f"supported yet: only closed meshes can be evaluated"
+                f"({int(origin[h])}, {int(dest[h])}) of face {h // 3}) and this topology was "
+                f"asked for a closed mesh (allow_boundary=True accepts open ones)"
             )
 
         # Order each fan.  A fan starts at an outgoing boundary half-edge (it has no

@@ -143,6 +143,13 @@ def test_bad_inputs_name_the_problem(sphere_views):
         fitting.load_masks([np.ones((4, 4)), np.ones((5, 4))])
     with pytest.raises(ValueError, match="method"):
         fitting.fit_silhouettes(masks, cams, method="sgd")
+    # An open control mesh (an icosphere without its top cap): the contour silhouette assumes
+    # a closed surface, so the fit refuses it and names a boundary edge.
+    ico = trimesh.creation.icosphere(subdivisions=2)
+    bowl = trimesh.Trimesh(ico.vertices * 0.3, ico.faces[ico.triangles_center[:, 2] < 0.5])
+    bowl.remove_unreferenced_vertices()
+    with pytest.raises(ValueError, match=r"closed control mesh: edge \(\d+, \d+\) of face \d+"):
+        fitting.fit_silhouettes(masks, cams, init=(bowl.vertices, bowl.faces))
 
 
 def test_interrupt_keeps_the_best_mesh_on_disk(sphere_views, tmp_path, monkeypatch):
