@@ -90,6 +90,10 @@ _FACE_TOLERANCE = 0.05
 _TOPOLOGY_RETRIES = ((1.0, 0.0), (1.0, 0.37), (1.3, 0.0), (1.3, 0.61))
 #: Largest fine grid (voxels); a few float64 arrays of this size are alive at once.
 _MAX_VOXELS = 3e7
+#: Fraction of the points that should lie within 3 voxels of the initial mesh; fewer warns
+#: (outliers and bridged holes leave a few percent out: 5 % uniform outliers around a sphere
+#: leave 3 %, the bunny scan 0 %; Sutherland's beetle, 33 separate parts, leaves most of its points out).
+_MIN_COVERAGE = 0.9
 
 
 # ------------------------------------------------------------------------------------- checks
@@ -348,6 +352,26 @@ def _largest_component(verts: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray,
     face_comp = comp[tris[:, 0]]
     keep = face_comp == np.argmax(np.bincount(face_comp))
     return _compact(verts, tris[keep])
+
+
+def _coverage(
+    verts: np.ndarray, tris: np.ndarray, pts: np.ndarray, radius: float, rng: np.random.Generator
+) -> float:
+    """Fraction of (up to 20,000 of) ``pts`` within ``radius`` of the mesh, measured to
+    area-uniform samples of it spaced well below ``radius``."""
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    n = int(min(max(20 * len(tris), 8 * area.sum() / radius**2), 400_000))
+    face = rng.choice(len(tris), n, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.uniform(size=n)), rng.uniform(size=n)
+    samples = (
+        (1 - r1)[:, None] * a[face]
+        + (r1 * (1 - r2))[:, None] * b[face]
+        + (r1 * r2)[:, None] * c[face]
+    )
+    probe = pts if len(pts) <= 20_000 else pts[rng.choice(len(pts), 20_000, replace=False)]
+    d, _ = cKDTree(samples).query(probe, workers=-1)
+    return float(np.mean(d <= radius))
 
 
 def _signed_volume(verts: np.ndarray, tris: np.ndarray) -> float:
@@ -830,6 +854,16 @@ def initial_mesh(
     if _signed_volume(verts, tris) < 0:
         tris = tris[:, ::-1].copy()
     MeshTopology.from_faces(tris, len(verts))  # final guarantee; raises if anything slipped
+    covered = _coverage(verts, tris, pts, 3.0 * h, rng)
+    if covered < _MIN_COVERAGE:
+        warnings.warn(
+            f"the initial mesh (the largest closed surface found) is within {3.0 * h:g} (3 "
+            f"voxels) of only {covered:.0%} of the points: the data has separate parts (only "
+            "the largest is meshed) or open sheets, and a fit from this mesh leaves the rest "
+            "unexplained (fit the parts separately, or pass your own control mesh as init)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return np.ascontiguousarray(verts, dtype=np.float64), np.ascontiguousarray(tris, np.int64)
 
 

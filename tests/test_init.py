@@ -326,3 +326,23 @@ def test_bunny_scan_coarse_mesh_stays_manifold(bunny_points):
     v, f = initial_mesh(bunny_points, 300, resolution=0.0025)
     check_closed_mesh(v, f, euler=2)
     assert abs(len(f) - 300) <= 15
+
+
+def test_separate_parts_warn_that_only_the_largest_is_meshed():
+    # Two spheres far apart, the smaller with 40 % of the points: one closed surface is built
+    # (the larger), and the warning says how much of the data it leaves out.
+    rng = np.random.default_rng(9)
+    big = sphere_points(12_000, rng)
+    small = 0.6 * sphere_points(8_000, rng) + [3.0, 0.0, 0.0]
+    with pytest.warns(RuntimeWarning, match=r"within .* of only (5\d|6\d)% of the points"):
+        v, f = initial_mesh(np.concatenate([big, small]), 1000)
+    check_closed_mesh(v, f, euler=2)
+
+
+def test_one_part_does_not_warn_about_coverage():
+    import warnings
+
+    pts = sphere_points(20_000, np.random.default_rng(10))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        initial_mesh(pts, 1000)
