@@ -92,7 +92,7 @@ _TOPOLOGY_RETRIES = ((1.0, 0.0), (1.0, 0.37), (1.3, 0.0), (1.3, 0.61))
 _MAX_VOXELS = 3e7
 #: Fraction of the points that should lie within 3 voxels of the initial mesh; fewer warns
 #: (outliers and bridged holes leave a few percent out: 5 % uniform outliers around a sphere
-#: leave 3 %, the bunny scan 0 %; Sutherland's beetle, 33 separate parts, leaves most of its points out).
+#: leave 3 %, the bunny scan 0 %; Sutherland's beetle, 33 separate parts, leaves most out).
 _MIN_COVERAGE = 0.9
 
 
