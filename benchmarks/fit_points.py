@@ -10,7 +10,9 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    ``shared/data/README.md``), relative to the 0.2502 m diagonal of ``stanford-bunny.obj``.
 2. **Methods**: the same initial mesh (built once, outside the timings) fitted with ``lm``
    (optimistix Gauss–Newton), ``adam`` and ``lbfgs``; RMS against wall time per control mesh,
-   and the time each reaches Adam's final RMS — the ratio is the issue's "≥ 5× sooner".
+   and the time each reaches Adam's final RMS — the ratio is the issue's "≥ 5× sooner".  A
+   second Adam / Gauss–Newton pair, Adam first, shows how much the ratio moves with this VM's
+   speed, which drifts by up to ~30 % between runs.
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
    counts, scored on the same points (exact point-to-triangle distances).
@@ -348,6 +350,30 @@ def main() -> None:
         print(f"  {m:6s}: " + (f"{t:7.1f} s  ({s:5.1f}x Adam)" if t else "never"))
     report["methods"] = methods
     report["time_to_adam_final"] = {"target_rms": adam_final, **ratios}
+    # This VM's speed drifts by up to ~30 % within minutes, and the runs above are sequential:
+    # a second Adam/Gauss-Newton pair, in the other order, shows how much the ratio moves.
+    pair = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        init_path = os.path.join(tmp, "init.npz")
+        np.savez(init_path, vertices=v0, faces=f0)
+        for m in ("adam", "lm"):
+            pair[m] = _run_case(
+                "method", {"quick": quick, "init": init_path, "method": m, **plan[m]}
+            )
+    target2 = pair["adam"]["curve"][-1]["rms"]
+    t2 = {m: _time_to(pair[m]["curve"], target2) for m in pair}
+    speedups = [ratios["lm"]["speedup_vs_adam"]]
+    speedups.append(t2["adam"] / t2["lm"] if t2["lm"] else None)
+    print(
+        f"second pair (adam first): Adam's final {target2:.3e} at {t2['adam']:.1f} s, "
+        + (f"lm at {t2['lm']:.1f} s ({speedups[1]:.1f}x)" if t2["lm"] else "lm never")
+    )
+    report["time_to_adam_final_repeat"] = {
+        "target_rms": target2,
+        "seconds_to_adam_final": t2,
+        "speedups_lm_vs_adam": speedups,
+        "curves": {m: pair[m]["curve"] for m in pair},
+    }
     _plot(methods, RESULTS / "fit_points_time_to_accuracy.png", adam_final)
 
     # 3. against quadric decimation of the reference reconstruction

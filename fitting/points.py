@@ -437,10 +437,11 @@ def _adapt_damping(weight: float, improved: bool, base: float) -> float:
     iterations with a fixed 1e-3, 7.03e-4 with 1e-2).  As in Levenberg–Marquardt it is lowered
     while steps succeed and raised when one fails, within ``_DAMPING_RANGE`` times ``base``.
     Measured there: 6.55e-4 after 13 iterations, 6.49e-4 after 16.  A floor of 0.01 ``base``
-    was no better (6.48e-4 after 16, with the RMS rising at iterations 12 and 13); undoing a
-    step that raised the RMS and retrying it more damped was worse (6.58e-4 after 15): from
-    the same mesh the damped retries raised it too — the RMS is not the robust objective
-    that a step lowers, and the next iteration's weights absorb such a step.
+    was no better (6.48e-4 after 16, but the RMS rose at iterations 12 and 13 and the fixed
+    weight's 16-iteration RMS came one iteration later); undoing a step that raised the RMS
+    and retrying it more damped was worse (6.58e-4 after 15): from the same mesh the damped
+    retries raised it too — the RMS is not the robust objective that a step lowers, and the
+    next iteration's weights absorb such a step.
     """
     low, high = _DAMPING_RANGE
     factor = 0.5 if improved else 4.0
