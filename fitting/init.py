@@ -357,21 +357,12 @@ def _largest_component(verts: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray,
 def _coverage(
     verts: np.ndarray, tris: np.ndarray, pts: np.ndarray, radius: float, rng: np.random.Generator
 ) -> float:
-    """Fraction of (up to 20,000 of) ``pts`` within ``radius`` of the mesh, measured to
-    area-uniform samples of it spaced well below ``radius``."""
-    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    n = int(min(max(20 * len(tris), 8 * area.sum() / radius**2), 400_000))
-    face = rng.choice(len(tris), n, p=area / area.sum())
-    r1, r2 = np.sqrt(rng.uniform(size=n)), rng.uniform(size=n)
-    samples = (
-        (1 - r1)[:, None] * a[face]
-        + (r1 * (1 - r2))[:, None] * b[face]
-        + (r1 * r2)[:, None] * c[face]
-    )
+    """Fraction of (up to 20,000 of) ``pts`` within ``radius`` of the mesh (closest points on
+    its triangles, :func:`_foot_points`)."""
     probe = pts if len(pts) <= 20_000 else pts[rng.choice(len(pts), 20_000, replace=False)]
-    d, _ = cKDTree(samples).query(probe, workers=-1)
-    return float(np.mean(d <= radius))
+    face, bary = _foot_points(probe, verts, tris)
+    foot = np.einsum("nk,nkd->nd", bary, verts[tris[face]])
+    return float(np.mean(np.linalg.norm(foot - probe, axis=1) <= radius))
 
 
 def _signed_volume(verts: np.ndarray, tris: np.ndarray) -> float:
