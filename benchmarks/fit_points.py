@@ -328,16 +328,21 @@ def main() -> None:
             "adam": {"iterations": 200, "tolerance": 0.0, "time_limit": 300 * scale},
             "lbfgs": {"iterations": 60, "tolerance": 0.0, "time_limit": 200 * scale},
         }
+
+        def run_method(m: str) -> dict:
+            return _run_case("method", {"quick": quick, "init": init_path, "method": m, **plan[m]})
+
         methods = {}
-        for m, kw in plan.items():
-            spec = {"quick": quick, "init": init_path, "method": m, **kw}
-            methods[m] = _run_case("method", spec)
-            r = methods[m]
+        for m in plan:
+            methods[m] = r = run_method(m)
             print(
                 f"{m:6s}: {r['iterations']:3d} its in {r['wall_seconds']:6.1f} s ({r['status']}), "
                 f"final RMS {r['rms_all']:.3e} all / {r['rms_every_10th']:.3e} every 10th, "
                 f"peak {r['peak_mb']:.0f} MB"
             )
+        # This VM's speed drifts by up to ~30 % within minutes, and these runs are sequential:
+        # a second Adam/Gauss-Newton pair, in the other order, shows how much the ratio moves.
+        pair = {m: run_method(m) for m in ("adam", "lm")}
     adam_final = methods["adam"]["curve"][-1]["rms"]
     t_adam = _time_to(methods["adam"]["curve"], adam_final)
     ratios = {}
@@ -350,16 +355,6 @@ def main() -> None:
         print(f"  {m:6s}: " + (f"{t:7.1f} s  ({s:5.1f}x Adam)" if t else "never"))
     report["methods"] = methods
     report["time_to_adam_final"] = {"target_rms": adam_final, **ratios}
-    # This VM's speed drifts by up to ~30 % within minutes, and the runs above are sequential:
-    # a second Adam/Gauss-Newton pair, in the other order, shows how much the ratio moves.
-    pair = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        init_path = os.path.join(tmp, "init.npz")
-        np.savez(init_path, vertices=v0, faces=f0)
-        for m in ("adam", "lm"):
-            pair[m] = _run_case(
-                "method", {"quick": quick, "init": init_path, "method": m, **plan[m]}
-            )
     target2 = pair["adam"]["curve"][-1]["rms"]
     t2 = {m: _time_to(pair[m]["curve"], target2) for m in pair}
     speedups = [ratios["lm"]["speedup_vs_adam"]]
