@@ -369,7 +369,9 @@ def main() -> None:
         "speedups_lm_vs_adam": speedups,
         "curves": {m: pair[m]["curve"] for m in pair},
     }
-    _plot(methods, RESULTS / "fit_points_time_to_accuracy.png", adam_final)
+    # --quick writes its own picture, as it writes its own JSON: not over the full run's.
+    suffix = "_quick" if quick else ""
+    _plot(methods, RESULTS / f"fit_points_time_to_accuracy{suffix}.png", adam_final)
 
     # 3. against quadric decimation of the reference reconstruction
     dec = _run_case("decimation", {"quick": quick, "counts": [1000, 2000, 5000]})
