@@ -100,15 +100,19 @@ def solve_lm(
     scalar scale per vertex left the truncated solves short of the inner minimum and the
     shortfall piled up in the outer loop's tail (RMS 7.32e-4 of the diagonal after 16 outer
     iterations); whitened, the default solve gives what a 3,000-step solve to 1e-10 gives, and
-    7.17e-4 after 16.  The residual is linear in ``X``, so one
-    Gauss–Newton step from the current vertices solves it; ``max_steps=2`` confirms it.
+    7.17e-4 after 16.
+
+    The residual is linear in ``X``, so one Gauss–Newton step from the current vertices solves
+    it.  optimistix evaluates a step's point only in the following step, which also linearizes
+    there and solves for the step after; for ``"gn"`` the solve therefore runs one step and
+    returns its proposed point (``state.y_eval``): one LSMR solve instead of two.
 
     Args:
         terms: the linear terms for the current foot points.
         vertices: ``(V, 3)`` starting control points.
         method: ``"gn"`` (Gauss–Newton, default) or ``"lm"`` (Levenberg–Marquardt).
         rtol, atol: optimistix tolerances on the (scaled) vertices.
-        max_steps: nonlinear steps.
+        max_steps: nonlinear steps for ``"lm"`` (``"gn"`` takes the one exact step).
         lsmr_steps: LSMR iterations per linear solve at most.
         lsmr_tol: LSMR relative tolerance (the outer iterations correct what is left).
     """
@@ -144,10 +148,10 @@ def solve_lm(
         raise ValueError(f"method must be 'gn' or 'lm', got {method!r}")
     args = (packed, diag, jnp.asarray(inverse_root))
     y0 = jnp.asarray(np.einsum("vij,vj->vi", root, vertices))
-    sol = optx.least_squares(
-        _scaled_residual, solver, y0, args=args, max_steps=max_steps, throw=False
-    )
-    x = np.einsum("vij,vj->vi", inverse_root, np.asarray(sol.value))
+    steps = 1 if method == "gn" else max_steps
+    sol = optx.least_squares(_scaled_residual, solver, y0, args=args, max_steps=steps, throw=False)
+    y = sol.state.y_eval if method == "gn" else sol.value
+    x = np.einsum("vij,vj->vi", inverse_root, np.asarray(y))
     # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s).
     import torch
 

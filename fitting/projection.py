@@ -186,14 +186,20 @@ class _State:
         )
 
     def step(self, surf, x, pts, sel, tolerance):
-        """One damped step for points ``sel``; accepted only if the distance decreases."""
+        """One damped step for points ``sel``; accepted only if the distance decreases.
+
+        A point whose step is below ``tolerance`` is converged before it is taken: the step
+        comes from the stored residual and derivatives, so confirming convergence costs no
+        evaluation (it took one round of evaluations per point, ~a quarter of a warm start).
+        """
+        step = self._gauss_newton_step(sel, x.dtype)
+        tiny = step.abs().max(1).values < tolerance
+        if bool(tiny.any()):
+            self.converged[sel[tiny]] = True
+            sel, step = sel[~tiny], step[~tiny]
+            if sel.numel() == 0:
+                return
         res, ju, jv = self.residual[sel], self.du[sel], self.dv[sel]
-        a, b, c = (ju * ju).sum(1), (ju * jv).sum(1), (jv * jv).sum(1)
-        gu, gv = (ju * res).sum(1), (jv * res).sum(1)
-        mu = self.damping[sel] * 0.5 * (a + c) + torch.finfo(x.dtype).tiny
-        a, c = a + mu, c + mu
-        det = a * c - b * b
-        step = torch.stack([-(c * gu - b * gv) / det, -(a * gv - b * gu) / det], 1)
         norm = step.abs().sum(1, keepdim=True)  # trust region: at most half a face per step
         step = step * torch.clamp(0.5 / torch.clamp(norm, min=1e-300), max=1.0)
         # The step restricted to the edge the point entered by, for when it must slide along
@@ -212,7 +218,6 @@ class _State:
         new_res = r.position - pts[sel]
         # A crossing does not move the point (same point, other face): always take it.
         better = ((new_res * new_res).sum(1) <= (res * res).sum(1)) | crossed
-        tiny = step.abs().max(1).values < tolerance
         self.face[sel] = torch.where(better, face, self.face[sel])
         self.uv[sel] = torch.where(better[:, None], uv, self.uv[sel])
         self.residual[sel] = torch.where(better[:, None], new_res, res)
@@ -224,7 +229,17 @@ class _State:
         ).clamp(1e-9, 1e9)
         old2, new2 = (res * res).sum(1), (new_res * new_res).sum(1)
         stalled = better & ~crossed & (old2 - new2 <= 1e-14 * old2)
-        self.converged[sel] = (tiny & ~crossed) | stalled | (self.damping[sel] >= 1e9)
+        self.converged[sel] = stalled | (self.damping[sel] >= 1e9)
+
+    def _gauss_newton_step(self, sel, dtype):
+        """``(P, 2)`` damped Gauss–Newton step ``−(JᵀJ + μ I)⁻¹ Jᵀ r`` of points ``sel``."""
+        res, ju, jv = self.residual[sel], self.du[sel], self.dv[sel]
+        a, b, c = (ju * ju).sum(1), (ju * jv).sum(1), (jv * jv).sum(1)
+        gu, gv = (ju * res).sum(1), (jv * res).sum(1)
+        mu = self.damping[sel] * 0.5 * (a + c) + torch.finfo(dtype).tiny
+        a, c = a + mu, c + mu
+        det = a * c - b * b
+        return torch.stack([-(c * gu - b * gv) / det, -(a * gv - b * gu) / det], 1)
 
 
 def _move(surf, face, uv, step, entered, slide_step):

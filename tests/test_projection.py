@@ -39,15 +39,19 @@ def test_foot_points_are_as_close_as_brute_force(scene):
 
 
 def test_residual_is_normal_to_the_surface_at_converged_foot_points(scene):
-    surf, x, pts, _, _ = scene
+    surf, x, pts, _, diag = scene
     fp = foot_points(surf, x, pts)
     r = surf.evaluate(x, fp.face, fp.uv)
     res = pts - r.position
     interior = fp.converged & (fp.uv.min(1).values > 1e-6) & (fp.uv.sum(1) < 1 - 1e-6)
-    cos_u = (res * r.du).sum(1).abs() / (res.norm(dim=1) * r.du.norm(dim=1))
-    cos_v = (res * r.dv).sum(1).abs() / (res.norm(dim=1) * r.dv.norm(dim=1))
+    # The residual's tangential part, against 1e-5 of the residual — or, for the rare points
+    # lying almost on the surface (|r| ~ 1e-7 here), where that angle is meaningless, against
+    # what the stopping step (1e-9 in parameters) leaves: a position error of ~1e-9 |x_u|.
+    tan_u = (res * r.du).sum(1).abs() / r.du.norm(dim=1)
+    tan_v = (res * r.dv).sum(1).abs() / r.dv.norm(dim=1)
+    bound = torch.maximum(1e-5 * res.norm(dim=1), torch.full_like(tan_u, 1e-8 * diag))
     assert interior.float().mean() > 0.9
-    assert cos_u[interior].max() < 1e-5 and cos_v[interior].max() < 1e-5
+    assert (tan_u[interior] < bound[interior]).all() and (tan_v[interior] < bound[interior]).all()
     assert torch.allclose(fp.position, r.position) and torch.allclose(fp.normal, r.normal)
     sd = fp.signed_distance(pts)
     assert torch.allclose(sd.abs()[interior], fp.distance[interior], rtol=1e-6)
