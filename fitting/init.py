@@ -81,6 +81,12 @@ _COARSE_DIVISIONS = 75
 _CLOSING_SCHEDULE = (1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.5, 15.0, 18.75)
 #: Coarse voxels an enclosed cavity needs to count as the inside of the shape.
 _MIN_CAVITY = 8
+#: ... and at least this fraction of the points' bounding box (in voxels): an open shell (a car
+#: body with open windows and floor) encloses a few pockets between its parts at some radius
+#: (14 voxels in Sutherland's beetle, whose box holds 42,000), which are not the inside of the
+#: shape; the bunny's bridged interior has 7,400, a sphere with a hole of 0.7 times its radius
+#: 220 (of a box of 80,000).
+_MIN_CAVITY_FRACTION = 1e-3
 #: Nearest points used for the PCA plane of a vertex.
 _MLS_NEIGHBOURS = 24
 #: Points used by the refinement (a random subset of larger clouds).
@@ -222,21 +228,22 @@ def _coarse_seeds(
         sizes[outside_ids] = 0
         return lab, outside_ids, sizes
 
+    least = max(_MIN_CAVITY, _MIN_CAVITY_FRACTION * float(np.prod((hi - lo) / hc)))
     pick = 0
     if closing is None:
         biggest: list[int] = []
         for r in radii:
             biggest.append(int(cavities(r)[2].max()))
-            if biggest[-1] < 0.25 * max(biggest):  # the cavity only shrinks from here on
-                break
-        if max(biggest) >= _MIN_CAVITY:
+            if max(biggest) >= least and biggest[-1] < 0.25 * max(biggest):
+                break  # the cavity only shrinks from here on
+        if max(biggest) >= least:
             pick = next(i for i, b in enumerate(biggest) if b >= 0.5 * max(biggest))
     r = radii[pick]
     lab, outside_ids, sizes = cavities(r)
     deep = dist > r + 1.0  # one voxel in, so that no seed voxel straddles the data
     outside_r = np.isin(lab, outside_ids)
     outside = outside_r & deep
-    if sizes.max() < _MIN_CAVITY:  # a thin object, or holes too large: no inside seeds
+    if sizes.max() < least:  # a thin object, or holes too large: no inside seeds
         return _Seeds(grid, outside, np.zeros_like(outside), r * hc, None)
     keep = sizes >= max(_MIN_CAVITY, 0.01 * int(sizes.max()))
     inside = keep[lab]

@@ -346,3 +346,17 @@ def test_one_part_does_not_warn_about_coverage():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         initial_mesh(pts, 1000)
+
+
+def test_open_shell_of_many_parts_raises_instead_of_meshing_a_pocket():
+    # Sutherland's beetle: 33 open parts (a car body with open windows and floor).  At some
+    # radius the parts enclose a 14-voxel pocket between them, which used to be taken for the
+    # inside of the shape: 88 s of refinement passes for a small closed surface within three
+    # voxels of 0 % of the points.  Such pockets are not a cavity; the data encloses no volume.
+    path = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "beetle.obj"
+    if not path.exists():
+        pytest.skip(f"{path} not found (see ../shared/data)")
+    mesh = trimesh.load(path, process=False, force="mesh")
+    pts = np.asarray(trimesh.sample.sample_surface(mesh, 100_000, seed=0)[0])
+    with pytest.raises(ValueError, match="enclose no volume"):
+        initial_mesh(pts, 2000)
