@@ -173,7 +173,8 @@ class _Grid:
 _NO_VOLUME = (
     "the points enclose no volume: they may not sample a closed surface, or its holes are larger "
     "than a quarter of the bounding-box diagonal; pass closing= (a length larger than the holes' "
-    "radius) to bridge them"
+    "radius) to bridge them, or, for an open surface, your own open control mesh as init "
+    "(fit_points) or --init (command line)"
 )
 
 

@@ -52,6 +52,15 @@ class FitWeights:
         robust: ``"cauchy"`` (default; redescending, so outliers lose their influence),
             ``"huber"`` or ``None``.
         robust_scale: robust threshold as a multiple of the median distance.
+        robust_floor: ... but at least this fraction of the data's bounding-box diagonal.  On
+            clean data (points sampled from a mesh) the distances are model error, not noise:
+            the median shrinks as the fit improves, the threshold with it, and a redescending
+            loss then discounts exactly the places the surface fits worst.  100k points sampled
+            from meshes, 2,000 faces, RMS of the diagonal without / with this floor: fandisk
+            3.0e-4 / 7.9e-5, teapot 1.45e-3 / 2.8e-4, Spot 2.6e-4 / 2.4e-4, the bunny scan
+            8.06e-4 / 7.85e-4 (every 10th point); 1e-2 was worse on the teapot (3.9e-4) and
+            the scan (7.9e-4).  Outliers (points a few per cent of the diagonal off) keep
+            small weights.
     """
 
     tangent: float = 1.0
@@ -61,6 +70,7 @@ class FitWeights:
     laplacian: float = 0.0
     robust: str | None = "cauchy"
     robust_scale: float = 3.0
+    robust_floor: float = 3e-3
 
 
 @dataclass
@@ -91,12 +101,14 @@ class LinearTerms:
         return total
 
 
-def robust_weights(distance: np.ndarray, kind: str | None, scale: float) -> np.ndarray:
+def robust_weights(
+    distance: np.ndarray, kind: str | None, scale: float, floor: float = 0.0
+) -> np.ndarray:
     """IRLS weights for distances: Huber ``min(1, c/d)`` or Cauchy ``1/(1 + (d/c)²)``,
-    ``c = scale · median(d)``."""
+    ``c = max(scale · median(d), floor)`` (``floor`` in the distances' units)."""
     if kind is None:
         return np.ones_like(distance)
-    c = scale * max(float(np.median(distance)), 1e-300)
+    c = max(scale * float(np.median(distance)), floor, 1e-300)
     if kind == "huber":
         return np.minimum(1.0, c / np.maximum(distance, 1e-300))
     if kind == "cauchy":
@@ -189,7 +201,7 @@ def build_terms(
     """Assemble the objective's linear terms for the current foot points."""
     n = len(points)
     dist = foot.distance.numpy()
-    rob = robust_weights(dist, weights.robust, weights.robust_scale)
+    rob = robust_weights(dist, weights.robust, weights.robust_scale, weights.robust_floor * diag)
     index, value = _ell(surf.basis(foot.face, foot.uv), width)
     terms = []
     if weights.tangent:
