@@ -1,0 +1,171 @@
+"""Fitting benchmark on meshes: ``fitting.fit_points`` against quadric decimation, same faces.
+
+For every mesh of ``shared/data/meshes`` (Spot with its texture seams merged): 100,000 points
+sampled uniformly on its surface (trimesh, seed 0, no added noise), the initial control mesh
+built from the points (``fitting.initial_mesh``), ``fit_points`` with its defaults, against
+the quadric decimation (trimesh + fast-simplification) of the mesh itself to the same face
+count.  Both are scored on the same every-10th point: RMS point-to-surface distance (exact foot
+points on the limit surface; exact point-to-triangle distances for the decimation), relative to
+the points' bounding-box diagonal.  The decimation sees the true mesh, the fit only the points.
+Meshes whose points enclose no volume (one open sheet, an open shell of many parts) get
+``fitting.initial_mesh``'s error; that is reported, not hidden.
+
+Prints a table and writes ``benchmarks/results/fit_meshes.json``.  Each fit runs in a fresh
+subprocess.  Skips (with a message) when ``shared/data/meshes`` is absent.
+
+Usage: ``python benchmarks/fit_meshes.py [--quick]`` (``--quick``: Spot and fandisk, 2,000
+faces).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+MESHES = HERE.parents[1] / "shared" / "data" / "meshes"
+NAMES = ("spot", "fandisk", "teapot", "suzanne", "stanford-bunny", "beetle", "alligator")
+FACES = (500, 2000)
+#: A face count is run only up to this fraction of the mesh's own faces (a "decimation" to
+#: more faces than the mesh has is the mesh itself).
+_MAX_FRACTION = 0.6
+POINTS = 100_000
+
+
+def _mesh(name: str):
+    import trimesh
+
+    mesh = trimesh.load(MESHES / f"{name}.obj", process=False, force="mesh")
+    if name == "spot":
+        mesh.merge_vertices(merge_tex=True)  # texture seams, ../shared/data/README.md
+    return mesh
+
+
+def case(spec: dict) -> dict:
+    """One mesh at one face count: decimation and fit, scored on the same points."""
+    import warnings
+
+    import fast_simplification
+    import trimesh
+
+    import fitting
+
+    mesh = _mesh(spec["name"])
+    pts = np.asarray(trimesh.sample.sample_surface(mesh, POINTS, seed=0)[0], dtype=np.float64)
+    diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    probe = pts[::10]
+    clean = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
+    reduction = 1.0 - spec["faces"] / len(clean.faces)
+    vd, fd = fast_simplification.simplify(
+        np.asarray(clean.vertices), np.asarray(clean.faces), target_reduction=reduction
+    )
+    dec = trimesh.Trimesh(vd, fd, process=False)
+    d_dec = trimesh.proximity.closest_point(dec, probe)[1]
+    out: dict = {
+        "mesh_faces": len(mesh.faces),
+        "faces": spec["faces"],
+        "decimation_faces": len(fd),
+        "decimation_rms": float(np.sqrt(np.mean(d_dec**2)) / diag),
+    }
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            res = fitting.fit_points(pts, faces=spec["faces"])
+        except (ValueError, RuntimeError) as err:
+            out.update(
+                {"error": f"{type(err).__name__}: {err}", "seconds": time.perf_counter() - t0}
+            )
+            return out
+    assert res.distances is not None
+    out.update(
+        {
+            "fit_faces": len(res.faces),
+            "fit_rms": float(np.sqrt(np.mean(res.distances[::10] ** 2)) / diag),
+            "seconds": time.perf_counter() - t0,
+            "init_seconds": res.metrics["init_seconds"],
+            "iterations": res.metrics["iterations"],
+            "warnings": sorted(
+                {str(w.message)[:160] for w in caught if w.category is RuntimeWarning}
+            ),
+        }
+    )
+    return out
+
+
+def _run(spec: dict) -> dict:
+    cmd = [sys.executable, __file__, "--child", json.dumps(spec)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        print(proc.stderr[-3000:], file=sys.stderr)
+        raise RuntimeError(f"case {spec} failed")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="Spot and fandisk at 2,000 faces")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(case(json.loads(args.child))))
+        return
+    if not MESHES.exists():
+        print(f"skipped: {MESHES} not found (see ../shared/data)")
+        return
+    names = ("spot", "fandisk") if args.quick else NAMES
+    counts = (2000,) if args.quick else FACES
+    report: dict = {
+        "points": POINTS,
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "load_average_at_start": os.getloadavg(),
+        },
+        "meshes": {},
+    }
+    print(
+        f"{'mesh':15s} {'faces':>5s}  {'decimation':>10s}  {'fit':>9s}  {'ratio':>5s}  {'time':>6s}"
+    )
+    for name in names:
+        if not (MESHES / f"{name}.obj").exists():
+            print(f"{name}: not found, skipped")
+            continue
+        mesh_faces = len(_mesh(name).faces)
+        rows = {}
+        for n in counts:
+            if n > _MAX_FRACTION * mesh_faces:
+                continue
+            r = rows[str(n)] = _run({"name": name, "faces": n})
+            if "error" in r:
+                print(
+                    f"{name:15s} {n:5d}  {r['decimation_rms']:10.3e}  {'error':>9s}  "
+                    f"{'':5s}  {r['seconds']:5.1f}s  {r['error'][:70]}"
+                )
+                continue
+            ratio = r["fit_rms"] / r["decimation_rms"]
+            print(
+                f"{name:15s} {n:5d}  {r['decimation_rms']:10.3e}  {r['fit_rms']:9.3e}  "
+                f"{ratio:5.2f}  {r['seconds']:5.1f}s"
+            )
+        report["meshes"][name] = rows
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / ("fit_meshes_quick.json" if args.quick else "fit_meshes.json")
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=1))
+    os.replace(tmp, out)
+    print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+    main()
