@@ -7,8 +7,10 @@ the quadric decimation (trimesh + fast-simplification) of the mesh itself to the
 count.  Both are scored on the same every-10th point: RMS point-to-surface distance (exact foot
 points on the limit surface; exact point-to-triangle distances for the decimation), relative to
 the points' bounding-box diagonal.  The decimation sees the true mesh, the fit only the points.
-Meshes whose points enclose no volume (one open sheet, an open shell of many parts) get
-``fitting.initial_mesh``'s error; that is reported, not hidden.
+Fandisk (a CAD part) is also fitted with ``creases=40`` (edges of the initial mesh sharper than
+40° become creases; not the default).  Meshes whose points enclose no volume (one open sheet,
+an open shell of many parts) get ``fitting.initial_mesh``'s error; that is reported, not
+hidden.
 
 Prints a table and writes ``benchmarks/results/fit_meshes.json``.  Each fit runs in a fresh
 subprocess.  Skips (with a message) when ``shared/data/meshes`` is absent.
@@ -39,6 +41,8 @@ FACES = (500, 2000)
 #: more faces than the mesh has is the mesh itself).
 _MAX_FRACTION = 0.6
 POINTS = 100_000
+#: Meshes also fitted with creases (``fit_points(creases=angle)``), and the angle.
+CREASES = {"fandisk": 40.0}
 
 
 def _mesh(name: str):
@@ -80,7 +84,7 @@ def case(spec: dict) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            res = fitting.fit_points(pts, faces=spec["faces"])
+            res = fitting.fit_points(pts, faces=spec["faces"], creases=spec.get("creases"))
         except (ValueError, RuntimeError) as err:
             out.update(
                 {"error": f"{type(err).__name__}: {err}", "seconds": time.perf_counter() - t0}
@@ -94,6 +98,7 @@ def case(spec: dict) -> dict:
             "seconds": time.perf_counter() - t0,
             "init_seconds": res.metrics["init_seconds"],
             "iterations": res.metrics["iterations"],
+            "creases": res.metrics["creases"],
             "warnings": sorted(
                 {str(w.message)[:160] for w in caught if w.category is RuntimeWarning}
             ),
@@ -109,6 +114,20 @@ def _run(spec: dict) -> dict:
         print(proc.stderr[-3000:], file=sys.stderr)
         raise RuntimeError(f"case {spec} failed")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _print_row(label: str, faces: int, r: dict) -> None:
+    if "error" in r:
+        print(
+            f"{label:15s} {faces:5d}  {r['decimation_rms']:10.3e}  {'error':>9s}  "
+            f"{'':5s}  {r['seconds']:5.1f}s  {r['error'][:70]}"
+        )
+        return
+    ratio = r["fit_rms"] / r["decimation_rms"]
+    print(
+        f"{label:15s} {faces:5d}  {r['decimation_rms']:10.3e}  {r['fit_rms']:9.3e}  "
+        f"{ratio:5.2f}  {r['seconds']:5.1f}s"
+    )
 
 
 def main() -> None:
@@ -146,18 +165,13 @@ def main() -> None:
         for n in counts:
             if n > _MAX_FRACTION * mesh_faces:
                 continue
-            r = rows[str(n)] = _run({"name": name, "faces": n})
-            if "error" in r:
-                print(
-                    f"{name:15s} {n:5d}  {r['decimation_rms']:10.3e}  {'error':>9s}  "
-                    f"{'':5s}  {r['seconds']:5.1f}s  {r['error'][:70]}"
-                )
-                continue
-            ratio = r["fit_rms"] / r["decimation_rms"]
-            print(
-                f"{name:15s} {n:5d}  {r['decimation_rms']:10.3e}  {r['fit_rms']:9.3e}  "
-                f"{ratio:5.2f}  {r['seconds']:5.1f}s"
-            )
+            variants = [(str(n), name, None)]
+            if name in CREASES:
+                angle = CREASES[name]
+                variants.append((f"{n}_creases{angle:g}", f"{name} {angle:g}°", angle))
+            for key, label, angle in variants:
+                r = rows[key] = _run({"name": name, "faces": n, "creases": angle})
+                _print_row(label, n, r)
         report["meshes"][name] = rows
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / ("fit_meshes_quick.json" if args.quick else "fit_meshes.json")

@@ -100,6 +100,7 @@ def fit_points(
     coarse_to_fine: int = 0,
     write_outputs: bool = True,
     adaptive_damping: bool = True,
+    creases: float | tuple[object, object] | None = None,
 ) -> FitResult:
     """Fit the limit surface of a Loop control mesh to ``points``.
 
@@ -136,12 +137,22 @@ def fit_points(
         adaptive_damping: for ``method="lm"``, adapt the point-to-point weight between outer
             iterations like Levenberg–Marquardt damping (:func:`_adapt_damping`); False keeps
             ``weights.point`` fixed.  Adam and L-BFGS always keep it fixed.
+        creases: sharp feature lines of the control mesh: an angle in degrees (every edge of
+            the initial mesh whose dihedral angle exceeds it becomes an infinitely sharp crease,
+            :func:`loopdiff.tag_creases`), or ``(edges (K, 2), sharpness)`` as for
+            :class:`loopdiff.LoopSurface`; None (default): a smooth surface.  For CAD-like data
+            (fandisk, 500 faces: RMS 5.6e-4 of the diagonal smooth, 2.0e-4 with 40°, against
+            3.0e-4 for the decimation).  Not a default: a coarse mesh of a smooth shape has
+            large dihedral angles too (Spot, 500 faces, 40°: 5.7e-4 against 4.1e-4 smooth).
+            Kept in the checkpoint, so ``resume`` continues with the same creases.
 
     Returns:
         :class:`FitResult`.
     """
     if coarse_to_fine < 0:
         raise ValueError(f"coarse_to_fine must be >= 0, got {coarse_to_fine}")
+    if coarse_to_fine and creases is not None:
+        raise ValueError("coarse_to_fine does not carry creases through subdivision yet")
     if coarse_to_fine and resume is None:
         return _fit_coarse_to_fine(
             points,
@@ -175,11 +186,14 @@ def fit_points(
     torch.manual_seed(seed)
     history: list[dict[str, float]] = []
     start_iter = 0
+    sharp: tuple[np.ndarray, np.ndarray] | None = None
     if resume is not None:
         ck = np.load(resume)
         v0, f0 = ck["vertices"], ck["faces"]
         history = json.loads(str(ck["history"]))
         start_iter = int(history[-1]["iteration"]) if history else 0
+        if "crease_edges" in ck.files:
+            sharp = (ck["crease_edges"], ck["crease_sharpness"])
     elif init is not None:
         from .init import mesh_from_user
 
@@ -190,7 +204,9 @@ def fit_points(
 
         v0, f0 = initial_mesh(pts, faces=faces, seed=seed)
     init_seconds = time.perf_counter() - t_init
-    surf = LoopSurface(f0)
+    if resume is None:
+        sharp = _creases(creases, v0, f0)
+    surf = LoopSurface(f0, num_vertices=len(v0), creases=sharp)
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
     subset = _fit_subset(pts, sample, seed)
     sub_t = torch.from_numpy(subset)
@@ -242,7 +258,7 @@ def fit_points(
                     bar.set_postfix(rms=f"{rms:.2e}")
                     bar.update(1)
                 if outdir is not None:
-                    _checkpoint(Path(outdir), best[1], f0, history)
+                    _checkpoint(Path(outdir), best[1], f0, history, sharp)
             if it >= iterations:
                 break
             if _converged([h["rms"] for h in history], tolerance, patience=2 if adapt else 1):
@@ -304,6 +320,7 @@ def fit_points(
         "init_seconds": init_seconds,
         "status": status,
         "method": method,
+        "creases": 0 if sharp is None else len(sharp[0]),
     }
     result = FitResult(
         vertices=x_best,
@@ -315,7 +332,7 @@ def fit_points(
         distances=dist,
     )
     if outdir is not None:
-        _checkpoint(Path(outdir), x_best, f0, history)
+        _checkpoint(Path(outdir), x_best, f0, history, sharp)
         if write_outputs:
             from .outputs import save_fit
 
@@ -502,15 +519,42 @@ def _torch_steps(optimizer, x: torch.Tensor, terms, steps: int) -> tuple[torch.T
     return x, float(loss.detach())
 
 
+def _creases(
+    creases: float | tuple[object, object] | None, vertices: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``fit_points``' ``creases`` argument as ``(edges, sharpness)`` arrays, or None."""
+    if creases is None:
+        return None
+    if isinstance(creases, (int, float, np.integer, np.floating)) and not isinstance(creases, bool):
+        angle = float(creases)
+        if not 0.0 <= angle < 180.0:
+            raise ValueError(f"creases: a dihedral angle in [0, 180) degrees, got {angle}")
+        edges, sharpness = loopdiff.tag_creases(vertices, faces, angle)
+        return (edges, sharpness) if len(edges) else None
+    if not isinstance(creases, tuple) or len(creases) != 2:
+        raise ValueError(
+            "creases must be None, an angle in degrees or (edges (K, 2), sharpness), "
+            f"got {type(creases).__name__}"
+        )
+    edges = np.asarray(creases[0], dtype=np.int64).reshape(-1, 2)
+    sharpness = np.broadcast_to(np.asarray(creases[1], dtype=np.float64), (len(edges),)).copy()
+    return edges, sharpness
+
+
 def _checkpoint(
-    outdir: Path, vertices: np.ndarray, faces: np.ndarray, history: list[dict[str, float]]
+    outdir: Path,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    history: list[dict[str, float]],
+    creases: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> None:
-    """``checkpoint.npz`` (vertices, faces, history) written atomically."""
+    """``checkpoint.npz`` (vertices, faces, history, creases if any) written atomically."""
     outdir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".npz", dir=outdir)
     os.close(fd)
+    extra = {} if creases is None else {"crease_edges": creases[0], "crease_sharpness": creases[1]}
     try:
-        np.savez(tmp, vertices=vertices, faces=faces, history=json.dumps(history))
+        np.savez(tmp, vertices=vertices, faces=faces, history=json.dumps(history), **extra)
         os.replace(tmp, outdir / "checkpoint.npz")
     finally:
         if os.path.exists(tmp):

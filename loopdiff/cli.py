@@ -579,6 +579,8 @@ def cmd_evaluate(args: argparse.Namespace, out: _Output) -> int:
 
 
 def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
+    import numpy as np
+
     # Imported by name so that mypy (configured for loopdiff only) does not follow into the
     # fitting package, which is type-checked on its own.
     fitting = importlib.import_module("fitting")
@@ -604,6 +606,9 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         raise InputError(source, f"--iterations must be >= 1, got {args.iterations}")
     if args.coarse_to_fine < 0:
         raise InputError(source, f"--coarse-to-fine must be >= 0, got {args.coarse_to_fine}")
+    angle = args.crease_angle
+    if angle is not None and not (np.isfinite(angle) and 0 <= angle < 180):
+        raise InputError(source, f"--crease-angle must be in [0, 180) degrees, got {angle}")
     try:
         result = fitting.fit_points(
             points,
@@ -617,6 +622,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             progress=not out.quiet,
             coarse_to_fine=args.coarse_to_fine,
             adaptive_damping=not args.fixed_damping,
+            creases=angle,
         )
     except ValueError as exc:
         raise InputError(source, str(exc)) from exc
@@ -629,8 +635,9 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     )
     out.say(
         f"{m['points']} points ({m['fit_points']} fitted), control mesh "
-        f"{m['control_vertices']} vertices / {m['control_faces']} faces, "
-        f"{float(m['seconds']):.1f} s"
+        f"{m['control_vertices']} vertices / {m['control_faces']} faces"
+        + (f", {m['creases']} crease edges" if m.get("creases") else "")
+        + f", {float(m['seconds']):.1f} s"
     )
     outdir = Path(args.output)
     written = sorted(p.name for p in outdir.iterdir() if p.is_file() and not p.name.startswith("."))
@@ -1036,6 +1043,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="--method lm: keep the point-to-point weight fixed instead of adapting it "
         "between iterations like Levenberg-Marquardt damping",
+    )
+    p.add_argument(
+        "--crease-angle",
+        type=float,
+        metavar="DEG",
+        help="make every edge of the initial control mesh whose dihedral angle exceeds DEG an "
+        "infinitely sharp crease (CAD-like data; smooth by default)",
     )
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     p.set_defaults(func=cmd_fit_points)

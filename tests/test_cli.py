@@ -574,3 +574,22 @@ def test_fit_points_fixed_damping_reaches_fit_points(ico: Path, monkeypatch) -> 
         )
         assert code != 0  # the fake's ValueError becomes an input error
     assert seen == [True, False]
+
+
+def test_fit_points_crease_angle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # A coarse cube fitted to points on a cube with --crease-angle: its 12 edges (2 control
+    # edges each) become creases; a bad angle is an input error naming the value.
+    box = trimesh.creation.box().subdivide()
+    loopdiff.save_mesh(loopdiff.to_trimesh(box.vertices, box.faces), tmp_path / "box.obj")
+    pts = np.asarray(trimesh.sample.sample_surface(trimesh.creation.box(), 3000, seed=2)[0])
+    np.savetxt(tmp_path / "cube.xyz", pts)
+    from loopdiff.cli import main
+
+    common = ["fit-points", str(tmp_path / "cube.xyz"), "--init", str(tmp_path / "box.obj")]
+    common += ["--iterations", "2", "--method", "adam", "--sample", "0"]
+    assert main([*common, "--crease-angle", "30", "-o", str(tmp_path / "fit")]) == 0
+    assert "24 crease edges" in capsys.readouterr().out
+    metrics = json.loads((tmp_path / "fit" / "metrics.json").read_text())["metrics"]
+    assert metrics["creases"] == 24
+    assert main([*common, "--crease-angle", "190", "-o", str(tmp_path / "bad")]) == 2
+    assert "--crease-angle must be in [0, 180) degrees, got 190" in capsys.readouterr().err

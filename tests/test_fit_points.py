@@ -264,3 +264,52 @@ def test_convergence_waits_out_one_failed_damped_step():
     assert conv([1.0, 0.5, 0.6, 0.55], 1e-3, 2)  # two steps without a new best
     assert not conv([1.0, 0.5, 0.6, 0.45], 1e-3, 2)
     assert not conv([1.0], 0.0, 1)
+
+
+@pytest.fixture(scope="module")
+def cube():
+    """Points on the unit cube's surface and a 48-face control mesh of the cube."""
+    rng = np.random.default_rng(12)
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    pts = np.asarray(trimesh.sample.sample_surface(box, 6000, seed=12)[0])
+    pts = pts + 1e-4 * rng.standard_normal(pts.shape)
+    v, f = box.vertices, box.faces
+    v, f = trimesh.remesh.subdivide(v, f)
+    return pts, np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+
+
+def test_creases_let_the_fit_follow_sharp_edges(cube):
+    pts, v, f = cube
+    smooth = fitting.fit_points(pts, init=(v, f), iterations=6, sample=None)
+    sharp = fitting.fit_points(pts, init=(v, f), iterations=6, sample=None, creases=30.0)
+    # The cube's 12 edges, 2 control edges each; the flat face diagonals are not creases.
+    assert sharp.metrics["creases"] == 24 and smooth.metrics["creases"] == 0
+    assert sharp.metrics["rms"] < 0.3 * smooth.metrics["rms"]
+    # Explicit (edges, sharpness) is the same surface.
+    edges, _ = loopdiff.tag_creases(v, f, 30.0)
+    same = fitting.fit_points(pts, init=(v, f), iterations=6, sample=None, creases=(edges, np.inf))
+    assert np.allclose(same.vertices, sharp.vertices)
+
+
+def test_resume_keeps_the_creases(cube, tmp_path):
+    pts, v, f = cube
+    first = fitting.fit_points(
+        pts, init=(v, f), iterations=2, sample=None, creases=30.0, outdir=tmp_path
+    )
+    resumed = fitting.fit_points(pts, iterations=4, sample=None, resume=tmp_path / "checkpoint.npz")
+    assert resumed.metrics["creases"] == 24
+    assert resumed.metrics["rms"] <= first.metrics["rms"] * 1.001
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needle"),
+    [
+        ({"creases": 200.0}, "180"),
+        ({"creases": "sharp"}, "creases must be"),
+        ({"creases": 30.0, "coarse_to_fine": 1}, "coarse_to_fine"),
+    ],
+)
+def test_bad_creases_are_rejected(cube, kwargs, needle):
+    pts, v, f = cube
+    with pytest.raises(ValueError, match=needle):
+        fitting.fit_points(pts, init=(v, f), iterations=1, sample=None, **kwargs)
