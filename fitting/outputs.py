@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 import loopdiff
-from loopdiff.io import save_json
+from loopdiff.io import save_json, write_atomic
 
 if TYPE_CHECKING:
     from .points import FitResult
@@ -56,6 +56,17 @@ def save_fit_meshes(
     return written, pts, tris
 
 
+def save_creases(edges: np.ndarray, sharpness: np.ndarray, path: Path) -> Path:
+    """``a b sharpness`` per crease edge (vertex ids of ``control.obj``), written atomically:
+    the format of the command line's ``--creases FILE``."""
+    lines = ["# a b sharpness (inf: infinitely sharp); vertex ids of control.obj"]
+    lines += [
+        f"{a} {b} {s:g}" for (a, b), s in zip(edges.tolist(), sharpness.tolist(), strict=True)
+    ]
+    text = "\n".join(lines) + "\n"
+    return write_atomic(path, lambda tmp: Path(tmp).write_text(text))
+
+
 def save_fit(
     result: FitResult,
     outdir: str | os.PathLike[str],
@@ -65,13 +76,16 @@ def save_fit(
     pictures: bool = True,
 ) -> dict[str, Path]:
     """Write ``control.obj``, ``control.ply``, ``limit.ply`` (level-``level`` tessellation with
-    exact normals), ``metrics.json`` (final metrics and per-iteration history), and, with
+    exact normals), ``metrics.json`` (final metrics and per-iteration history), ``creases.txt``
+    for a creased fit (:func:`save_creases`), and, with
     matplotlib, ``convergence.png`` and ``error.png`` (the limit surface coloured by the distance
     of the nearest data points, relative to the bounding-box diagonal)."""
     out = Path(outdir)
     written, pts, tris = save_fit_meshes(
         result.vertices, result.faces, result.surface, result.metrics, result.history, out, level
     )
+    if result.creases is not None:
+        written["creases.txt"] = save_creases(*result.creases, out / "creases.txt")
     if not pictures or not headless_matplotlib():
         return written
     written["convergence.png"] = _convergence(result, out / "convergence.png")

@@ -68,6 +68,8 @@ class FitResult:
             diagonal, counts, time, status (``"converged"``, ``"iterations"``, ``"time"``,
             ``"interrupted"``).
         method: the solver used.
+        distances: ``(N,)`` final point-to-limit-surface distances of all points.
+        creases: ``(edges (K, 2), sharpness (K,))`` of the control mesh, or None (smooth).
     """
 
     vertices: np.ndarray
@@ -77,6 +79,7 @@ class FitResult:
     metrics: dict[str, object] = field(default_factory=dict)
     method: str = "lm"
     distances: np.ndarray | None = None  # (N,) final point-to-limit-surface distances
+    creases: tuple[np.ndarray, np.ndarray] | None = None  # (edges (K, 2), sharpness (K,))
 
 
 def fit_points(
@@ -330,6 +333,7 @@ def fit_points(
         metrics=metrics,
         method=method,
         distances=dist,
+        creases=sharp,
     )
     if outdir is not None:
         _checkpoint(Path(outdir), x_best, f0, history, sharp)
@@ -531,7 +535,7 @@ def _creases(
             raise ValueError(f"creases: a dihedral angle in [0, 180) degrees, got {angle}")
         edges, sharpness = loopdiff.tag_creases(vertices, faces, angle)
         return (edges, sharpness) if len(edges) else None
-    if not isinstance(creases, tuple) or len(creases) != 2:
+    if not isinstance(creases, (tuple, list)) or len(creases) != 2:
         raise ValueError(
             "creases must be None, an angle in degrees or (edges (K, 2), sharpness), "
             f"got {type(creases).__name__}"

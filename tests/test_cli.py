@@ -591,5 +591,10 @@ def test_fit_points_crease_angle(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "24 crease edges" in capsys.readouterr().out
     metrics = json.loads((tmp_path / "fit" / "metrics.json").read_text())["metrics"]
     assert metrics["creases"] == 24
+    # The fit's creases.txt is what tessellate --creases reads: the fitted surface, creased.
+    fit = tmp_path / "fit"
+    tess = ["tessellate", str(fit / "control.obj"), "-l", "1", "-o", str(tmp_path / "t.ply")]
+    assert main([*tess, "--creases", str(fit / "creases.txt")]) == 0
+    assert "24 crease edges" in capsys.readouterr().out
     assert main([*common, "--crease-angle", "190", "-o", str(tmp_path / "bad")]) == 2
     assert "--crease-angle must be in [0, 180) degrees, got 190" in capsys.readouterr().err

@@ -296,6 +296,10 @@ def test_resume_keeps_the_creases(cube, tmp_path):
     first = fitting.fit_points(
         pts, init=(v, f), iterations=2, sample=None, creases=30.0, outdir=tmp_path
     )
+    # The outputs carry the creases in the command line's --creases format.
+    written = np.loadtxt(tmp_path / "creases.txt", ndmin=2)
+    assert np.array_equal(written[:, :2].astype(np.int64), first.creases[0])
+    assert np.isinf(written[:, 2]).all()
     resumed = fitting.fit_points(pts, iterations=4, sample=None, resume=tmp_path / "checkpoint.npz")
     assert resumed.metrics["creases"] == 24
     assert resumed.metrics["rms"] <= first.metrics["rms"] * 1.001
