@@ -225,7 +225,7 @@ def build_terms(
         d, nearest = data_tree.query(pos, workers=-1)
         # Robust with the *data* distance scale: where the scan has a hole the nearest point is
         # far and its weight vanishes, so the surface is not pulled across the hole.
-        c = weights.robust_scale * max(float(np.median(dist)), 1e-300)
+        c = max(weights.robust_scale * float(np.median(dist)), weights.robust_floor * diag, 1e-300)
         w2 = 1.0 / (1.0 + (d / c) ** 2)
         terms.append(
             {
