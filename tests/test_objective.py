@@ -1,0 +1,143 @@
+"""The fitting objective: its gradient against finite differences, its two implementations
+(torch for Adam / L-BFGS, JAX for Gauss–Newton) against each other, and its robust weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+import loopdiff
+from fitting.lm import _jax, _pad_rows, _residual
+from fitting.objective import (
+    FitWeights,
+    build_terms,
+    laplacian_rows,
+    robust_weights,
+    thin_plate_rows,
+)
+from fitting.projection import foot_points
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Every term on: point-to-plane, point, two-sided, thin plate, Laplacian; points with 3 %
+    outliers so that the robust weights vary."""
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    rng = np.random.default_rng(21)
+    v = np.asarray(mesh.vertices) * [1.0, 0.8, 0.6]
+    f = np.asarray(mesh.faces)
+    surf = loopdiff.LoopSurface(f)
+    face = torch.from_numpy(rng.integers(len(f), size=600))
+    uv = torch.from_numpy(rng.dirichlet([1, 1, 1], 600)[:, 1:])
+    pts = surf(torch.from_numpy(v), face, uv).numpy() + 0.01 * rng.standard_normal((600, 3))
+    pts[:18] += rng.uniform(-0.5, 0.5, (18, 3))
+    x = torch.from_numpy(v + 0.03 * rng.standard_normal(v.shape))
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    grid = surf.tessellation(1)
+    weights = FitWeights(two_sided=0.1, thin_plate=1e-4, laplacian=1e-3)
+    terms = build_terms(
+        surf,
+        x,
+        pts,
+        foot,
+        weights,
+        2.0,
+        data_tree=cKDTree(pts),
+        smooth_rows=thin_plate_rows(surf),
+        laplacian=laplacian_rows(surf),
+        samples=(grid.face, grid.uv),
+    )
+    return terms, x
+
+
+def test_all_terms_are_present(scene):
+    terms, _ = scene
+    # point-to-plane, point, two-sided, thin plate, Laplacian
+    assert len(terms.terms) == 5
+    assert sum("normal" in t for t in terms.terms) == 1
+
+
+def test_objective_gradient_matches_finite_differences(scene):
+    terms, x = scene
+    x = x.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(terms.torch_loss, (x,), eps=1e-6, atol=1e-8, rtol=1e-5)
+
+
+def test_jax_residual_is_the_torch_objective(scene):
+    # Gauss–Newton minimizes |r(X)|² with r in JAX; Adam / L-BFGS the torch loss: the same
+    # function, and the same gradient (JAX's transpose of the residual's linearization).
+    terms, x = scene
+    jax, jnp, _, _ = _jax()
+    packed = []
+    for t in terms.terms:
+        part = {"target": _pad_rows(t["target"], len(t["target"])), "sqrt_w": jnp.sqrt(t["weight"])}
+        if "normal" in t:
+            part["normal"] = jnp.asarray(t["normal"])
+        packed.append(
+            {"index": jnp.asarray(t["index"]), "value": jnp.asarray(t["value"]), "parts": [part]}
+        )
+
+    def loss(y):
+        r = _residual(y, (packed, terms.diag))
+        return jnp.sum(r * r)
+
+    y = jnp.asarray(x.numpy())
+    xt = x.clone().requires_grad_(True)
+    torch_value = terms.torch_loss(xt)
+    torch_value.backward()
+    assert float(loss(y)) == pytest.approx(float(torch_value.detach()), rel=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(jax.grad(loss)(y)), xt.grad.numpy(), rtol=1e-9, atol=1e-15
+    )
+
+
+def test_robust_weights_cauchy_huber_and_floor():
+    d = np.array([0.0, 1.0, 2.0, 3.0, 100.0])  # median 2
+    cauchy = robust_weights(d, "cauchy", 1.5)  # c = 3
+    np.testing.assert_allclose(cauchy[[0, 3]], [1.0, 0.5])
+    assert cauchy[-1] < 1e-3  # an outlier has almost no say
+    huber = robust_weights(d, "huber", 1.5)
+    np.testing.assert_allclose(huber, [1.0, 1.0, 1.0, 1.0, 0.03])
+    # The floor raises the threshold when the median is small (clean data): c = 30.
+    floored = robust_weights(d, "cauchy", 1.5, floor=30.0)
+    np.testing.assert_allclose(floored[3], 1.0 / (1.0 + 0.01))
+    assert robust_weights(d, "cauchy", 1.5, floor=1.0)[3] == cauchy[3]  # below c: no effect
+    np.testing.assert_array_equal(robust_weights(d, None, 1.5), np.ones(5))
+    with pytest.raises(ValueError, match="robust must be"):
+        robust_weights(d, "tukey", 1.5)
+
+
+def test_two_sided_weights_vanish_across_a_hole():
+    # Data only on the upper half of a sphere: surface samples on the lower half have their
+    # nearest data point far away, so the two-sided term does not pull them across the hole.
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    surf = loopdiff.LoopSurface(f)
+    rng = np.random.default_rng(22)
+    face = torch.from_numpy(rng.integers(len(f), size=40_000))
+    uv = torch.from_numpy(rng.dirichlet([1, 1, 1], 40_000)[:, 1:])
+    on = surf(torch.from_numpy(v), face, uv).numpy() + 0.002 * rng.standard_normal((40_000, 3))
+    pts = on[on[:, 2] > 0]
+    x = torch.from_numpy(v)
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    grid = surf.tessellation(1)
+    terms = build_terms(
+        surf,
+        x,
+        pts,
+        foot,
+        FitWeights(two_sided=1.0, thin_plate=0.0),
+        2.0,
+        data_tree=cKDTree(pts),
+        samples=(grid.face, grid.uv),
+    )
+    two = terms.terms[2]
+    height = surf(x, torch.from_numpy(grid.face), torch.from_numpy(grid.uv)).numpy()[:, 2]
+    w = two["weight"] * len(grid.face)  # undo the 1/samples normalization
+    # Covered samples keep weights of the order of one (their nearest data point is within the
+    # sampling spacing); samples across the hole have none.
+    assert np.median(w[height > 0.1]) > 0.3
+    assert w[height < -0.6].max() < 1e-3 * np.median(w[height > 0.1])
