@@ -49,6 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
+from loopdiff.io import save_json
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "evaluate.json"
 QUICK_RESULTS = HERE / "results" / "evaluate-quick.json"
@@ -652,10 +654,7 @@ def main() -> None:
             f"{row['max_error_over_diag']:13.2e} {row['rms_error_over_diag']:13.2e}"
         )
     report["subdivision_baseline"] = {"mesh": name, "levels": sub}
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    os.replace(tmp, out_path)
+    save_json(report, out_path)  # atomic; makes the folder
     print(f"\nwrote {out_path}")
 
 

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from loopdiff.io import save_json
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 MESHES = HERE.parents[1] / "shared" / "data" / "meshes"
@@ -175,9 +177,7 @@ def main() -> None:
         report["meshes"][name] = rows
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / ("fit_meshes_quick.json" if args.quick else "fit_meshes.json")
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1))
-    os.replace(tmp, out)
+    save_json(report, out)
     print(f"\nwrote {out}")
 
 

@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from loopdiff.io import save_json
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 DATA = HERE.parents[1] / "shared" / "data"
@@ -406,7 +408,7 @@ def main() -> None:
     )
 
     out = RESULTS / ("fit_points_quick.json" if quick else "fit_points.json")
-    out.write_text(json.dumps(report, indent=1))
+    save_json(report, out)  # atomic
     print(f"\nwrote {out}")
 
 

@@ -101,14 +101,19 @@ class LinearTerms:
         return total
 
 
+def robust_threshold(distance: np.ndarray, scale: float, floor: float = 0.0) -> float:
+    """``c = max(scale · median(distance), floor)`` (``floor`` in the distances' units), > 0."""
+    return max(scale * float(np.median(distance)), floor, 1e-300)
+
+
 def robust_weights(
     distance: np.ndarray, kind: str | None, scale: float, floor: float = 0.0
 ) -> np.ndarray:
     """IRLS weights for distances: Huber ``min(1, c/d)`` or Cauchy ``1/(1 + (d/c)²)``,
-    ``c = max(scale · median(d), floor)`` (``floor`` in the distances' units)."""
+    ``c`` = :func:`robust_threshold`."""
     if kind is None:
         return np.ones_like(distance)
-    c = max(scale * float(np.median(distance)), floor, 1e-300)
+    c = robust_threshold(distance, scale, floor)
     if kind == "huber":
         return np.minimum(1.0, c / np.maximum(distance, 1e-300))
     if kind == "cauchy":
@@ -225,7 +230,7 @@ def build_terms(
         d, nearest = data_tree.query(pos, workers=-1)
         # Robust with the *data* distance scale: where the scan has a hole the nearest point is
         # far and its weight vanishes, so the surface is not pulled across the hole.
-        c = max(weights.robust_scale * float(np.median(dist)), weights.robust_floor * diag, 1e-300)
+        c = robust_threshold(dist, weights.robust_scale, weights.robust_floor * diag)
         w2 = 1.0 / (1.0 + (d / c) ** 2)
         terms.append(
             {
