@@ -43,7 +43,8 @@ __all__ = ["FitResult", "fit_points"]
 METHODS = ("lm", "adam", "lbfgs")
 #: Foot-point stopping step (parameter units).  Distances are stationary at the foot point, so
 #: a parameter error of 1e-7 changes them by ~1e-14 of a face's size; on the bunny scan the
-#: final metrics took 4.4 s instead of 6.0 s with 1e-9, with the same RMS to 13 digits.
+#: final metrics (362k points) took 2.5 s instead of 3.5 s with 1e-9, and the RMS agreed to
+#: 7 digits for every tolerance from 1e-9 to 1e-5.
 _FOOT_TOLERANCE = 1e-7
 #: Method "lm": the point-to-point weight is the damping of the tangential motion (see
 #: :func:`_adapt_damping`); it halves after an iteration that lowered the RMS, grows 4× after

@@ -7,6 +7,9 @@ the exact derivatives of the limit surface::
 
     minimise ½ |x(f, u, v) − p|²,    step  δ = −(JᵀJ + μ I)⁻¹ Jᵀ r,   J = [x_u  x_v],  r = x − p
 
+Gauss–Newton converges only linearly where the distance is not small against the radius of
+curvature, so points still moving after a few rounds (or the last few per cent of them) take
+Newton steps, with the exact second derivatives in the Hessian ``JᵀJ + Σ_c r_c ∇²x_c``.
 A step that leaves the triangle stops on its boundary and continues in the neighbouring face
 across that edge (the edge point has known parameters on both sides), so foot points travel
 freely over the whole surface.  Everything is batched over points, in chunks, without
@@ -15,9 +18,11 @@ autograd.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 import torch
 from scipy.spatial import cKDTree
 
@@ -88,34 +93,35 @@ def foot_points(
     x = vertices.detach()
     pts = points.detach().to(x.dtype)
     with torch.no_grad():
-        # Seeds at the centroids of the tessellation's triangles: interior parameters, so the
-        # first steps do not start on an edge or at a vertex (where a step may leave at once).
-        seed_face, seed_uv = _seed_parameters(surf, seed_level)
-        samples = _evaluate_chunked(
-            surf,
-            x,
-            torch.from_numpy(seed_face).to(x.device),
-            torch.from_numpy(seed_uv).to(x.device, x.dtype),
-            chunk,
-            0,
-        )
+        samples, seed_face, seed_uv = _seed_samples(surf, x, seed_level, chunk)
         tree = cKDTree(samples.cpu().numpy())
         dist, idx = tree.query(pts.cpu().numpy(), workers=-1)
         face = torch.from_numpy(seed_face[idx]).to(x.device)
         uv = torch.from_numpy(seed_uv[idx]).to(x.device, x.dtype)
-        if previous is not None:
-            prev_pos = _evaluate_chunked(surf, x, previous.face, previous.uv, chunk, order=0)
-            prev_d = (prev_pos - pts).norm(dim=1)
-            better = prev_d < torch.from_numpy(dist).to(x.device, x.dtype)
+        if previous is None:
+            state = _State.start(surf, x, pts, face, uv, chunk)
+        else:
+            # The previous foot points are evaluated with their derivatives: where they beat
+            # the tessellation seed (almost everywhere in a fit) that is the state's start.
+            pos, du, dv = _evaluate_first_order(surf, x, previous.face, previous.uv, chunk)
+            better = (pos - pts).norm(dim=1) < torch.from_numpy(dist).to(x.device, x.dtype)
             face = torch.where(better, previous.face, face)
             uv = torch.where(better[:, None], previous.uv.to(x.dtype), uv)
-        state = _State.start(surf, x, pts, face, uv, chunk)
-        for _ in range(iterations):
+            seeded = torch.nonzero(~better).squeeze(1)
+            if seeded.numel():
+                p_s, du_s, dv_s = _evaluate_first_order(surf, x, face[seeded], uv[seeded], chunk)
+                pos[seeded], du[seeded], dv[seeded] = p_s, du_s, dv_s
+            state = _State.from_evaluation(face, uv, pos - pts, du, dv)
+        for it in range(iterations):
             active = torch.nonzero(~state.converged).squeeze(1)
             if active.numel() == 0:
                 break
+            # The last few per cent of the points take Newton steps (exact second derivatives):
+            # Gauss–Newton converges only linearly where the distance is not small against the
+            # curvature radius, and those points took half of a warm start's rounds here.
+            newton = it >= _NEWTON_AFTER or active.numel() <= _NEWTON_FRACTION * len(state.face)
             for start in range(0, active.numel(), chunk):
-                state.step(surf, x, pts, active[start : start + chunk], tolerance)
+                state.step(surf, x, pts, active[start : start + chunk], tolerance, newton)
         face, uv, converged = state.face, state.uv, state.converged
         res = _evaluate_chunked(surf, x, face, uv, chunk, order=1, full=True)
         position, normal = res
@@ -136,6 +142,61 @@ def _seed_parameters(surf: LoopSurface, level: int) -> tuple[np.ndarray, np.ndar
         np.repeat(np.arange(surf.num_faces), len(centroid)),
         np.tile(centroid, (surf.num_faces, 1)),
     )
+
+
+#: Newton rounds (second derivatives: 30k points 64–70 ms instead of 55–63 ms to evaluate) once at
+#: most this fraction of the points still moves, or after ``_NEWTON_AFTER`` rounds.  Warm start
+#: on the bunny scan (30k points, 2,000 faces; with the seed map below): 0.50–0.52 s instead of
+#: 0.58–0.63 s, and 100 % converged instead of 98.4 %; points halfway to the centre of a
+#: sphere-like surface: 99.9 % converged in the 16 rounds instead of 2 %.
+_NEWTON_FRACTION = 0.05
+_NEWTON_AFTER = 4
+#: Seed maps kept per surface: at most this many seeds (the map has ~14 nonzeros per seed).
+_SEED_CACHE_LIMIT = 1 << 20
+_SEED_MAPS: weakref.WeakKeyDictionary[LoopSurface, dict[int, sp.csr_matrix]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+def _seed_samples(
+    surf: LoopSurface, x: torch.Tensor, level: int, chunk: int
+) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """Limit positions at the seeds (the centroids of the ``level`` tessellation's triangles:
+    interior parameters, so that first steps do not start on an edge or at a vertex).
+
+    The seeds' parameters do not change during a fit, so their linear map ``W`` (seeds ×
+    vertices) is built once per surface and level and each call is one sparse product: on the
+    bunny scan (2,000 faces, 128k seeds) 4 ms instead of 100 ms of evaluation.
+    """
+    seed_face, seed_uv = _seed_parameters(surf, level)
+    if len(seed_face) > _SEED_CACHE_LIMIT or x.device.type != "cpu":
+        samples = _evaluate_chunked(
+            surf,
+            x,
+            torch.from_numpy(seed_face).to(x.device),
+            torch.from_numpy(seed_uv).to(x.device, x.dtype),
+            chunk,
+            0,
+        )
+        return samples, seed_face, seed_uv
+    maps = _SEED_MAPS.setdefault(surf, {})
+    if level not in maps:
+        maps[level] = surf.basis_map(torch.from_numpy(seed_face), torch.from_numpy(seed_uv)).matrix
+    samples = torch.from_numpy(maps[level] @ x.numpy().astype(np.float64)).to(x.dtype)
+    return samples, seed_face, seed_uv
+
+
+def _evaluate_first_order(
+    surf: LoopSurface, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor, chunk: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(position, du, dv)``, each ``(N, 3)``, evaluated in chunks."""
+    pos, du, dv = [], [], []
+    for s in range(0, face.numel(), chunk):
+        r = surf.evaluate(x, face[s : s + chunk], uv[s : s + chunk], order=1, normal=False)
+        pos.append(r.position)
+        du.append(r.du)
+        dv.append(r.dv)
+    return torch.cat(pos), torch.cat(du), torch.cat(dv)
 
 
 def _evaluate_chunked(surf, x, face, uv, chunk, order, full=False):
@@ -164,35 +225,43 @@ class _State:
     damping: torch.Tensor  # relative to the mean diagonal of JᵀJ
     entered: torch.Tensor  # edge through which the face was entered, or -1
     converged: torch.Tensor
+    # (x_uu, x_uv, x_vv), each (N, 3), at the accepted parameters where ``second`` is True
+    hessian: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+    second: torch.Tensor | None = None
 
     @classmethod
     def start(cls, surf, x, pts, face, uv, chunk):
-        res, du, dv = [], [], []
-        for s in range(0, face.numel(), chunk):
-            r = surf.evaluate(x, face[s : s + chunk], uv[s : s + chunk], order=1, normal=False)
-            res.append(r.position - pts[s : s + chunk])
-            du.append(r.du)
-            dv.append(r.dv)
+        pos, du, dv = _evaluate_first_order(surf, x, face, uv, chunk)
+        return cls.from_evaluation(face, uv, pos - pts, du, dv)
+
+    @classmethod
+    def from_evaluation(cls, face, uv, residual, du, dv):
         n = face.numel()
         return cls(
             face.clone(),
             uv.clone(),
-            torch.cat(res),
-            torch.cat(du),
-            torch.cat(dv),
-            torch.full((n,), 1e-6, dtype=x.dtype, device=x.device),
-            torch.full((n,), -1, dtype=torch.int64, device=x.device),
-            torch.zeros(n, dtype=torch.bool, device=x.device),
+            residual,
+            du,
+            dv,
+            torch.full((n,), 1e-6, dtype=uv.dtype, device=uv.device),
+            torch.full((n,), -1, dtype=torch.int64, device=uv.device),
+            torch.zeros(n, dtype=torch.bool, device=uv.device),
         )
 
-    def step(self, surf, x, pts, sel, tolerance):
+    def step(self, surf, x, pts, sel, tolerance, newton=False):
         """One damped step for points ``sel``; accepted only if the distance decreases.
 
         A point whose step is below ``tolerance`` is converged before it is taken: the step
         comes from the stored residual and derivatives, so confirming convergence costs no
         evaluation (it took one round of evaluations per point, ~a quarter of a warm start).
+        With ``newton`` the step uses the Hessian of the squared distance where it is positive
+        definite (Gauss–Newton elsewhere).
         """
-        step = self._gauss_newton_step(sel, x.dtype)
+        if newton:
+            self._ensure_second(surf, x, sel)
+            step = self._newton_step(sel, x.dtype)
+        else:
+            step = self._gauss_newton_step(sel, x.dtype)
         tiny = step.abs().max(1).values < tolerance
         if bool(tiny.any()):
             self.converged[sel[tiny]] = True
@@ -214,7 +283,7 @@ class _State:
             0.5 / torch.clamp(slide.abs().sum(1, keepdim=True), min=1e-300), max=1.0
         )
         face, uv, entered, crossed = _move(surf, self.face[sel], self.uv[sel], step, entered, slide)
-        r = surf.evaluate(x, face, uv, order=1, normal=False)
+        r = surf.evaluate(x, face, uv, order=2 if newton else 1, normal=False)
         new_res = r.position - pts[sel]
         # A crossing does not move the point (same point, other face): always take it.
         better = ((new_res * new_res).sum(1) <= (res * res).sum(1)) | crossed
@@ -224,12 +293,48 @@ class _State:
         self.du[sel] = torch.where(better[:, None], r.du, ju)
         self.dv[sel] = torch.where(better[:, None], r.dv, jv)
         self.entered[sel] = torch.where(better, entered, self.entered[sel])
+        if newton:
+            assert self.hessian is not None and self.second is not None
+            for stored, new_d in zip(self.hessian, (r.duu, r.duv, r.dvv), strict=True):
+                stored[sel] = torch.where(better[:, None], new_d, stored[sel])
+        elif self.second is not None:
+            self.second[sel] &= ~better
         self.damping[sel] = torch.where(
             better, self.damping[sel] * 0.3, self.damping[sel] * 10.0
         ).clamp(1e-9, 1e9)
         old2, new2 = (res * res).sum(1), (new_res * new_res).sum(1)
         stalled = better & ~crossed & (old2 - new2 <= 1e-14 * old2)
         self.converged[sel] = stalled | (self.damping[sel] >= 1e9)
+
+    def _ensure_second(self, surf, x, sel):
+        """Second derivatives at the accepted parameters of points ``sel``."""
+        if self.hessian is None or self.second is None:
+            self.hessian = tuple(torch.zeros_like(self.du) for _ in range(3))  # type: ignore[assignment]
+            self.second = torch.zeros_like(self.converged)
+        need = sel[~self.second[sel]]
+        if need.numel():
+            r = surf.evaluate(x, self.face[need], self.uv[need], order=2, normal=False)
+            for stored, d in zip(self.hessian, (r.duu, r.duv, r.dvv), strict=True):
+                stored[need] = d
+            self.second[need] = True
+
+    def _newton_step(self, sel, dtype):
+        """``(P, 2)`` damped Newton step on ``½|x − p|²``: Hessian ``JᵀJ + Σ r·x_ij``, or
+        ``JᵀJ`` where that is not positive definite (a point beyond a centre of curvature)."""
+        assert self.hessian is not None
+        res, ju, jv = self.residual[sel], self.du[sel], self.dv[sel]
+        duu, duv, dvv = (h[sel] for h in self.hessian)
+        a, b, c = (ju * ju).sum(1), (ju * jv).sum(1), (jv * jv).sum(1)
+        ha, hb, hc = a + (res * duu).sum(1), b + (res * duv).sum(1), c + (res * dvv).sum(1)
+        definite = (ha > 0) & (ha * hc - hb * hb > 1e-3 * (a * c - b * b))
+        a = torch.where(definite, ha, a)
+        b = torch.where(definite, hb, b)
+        c = torch.where(definite, hc, c)
+        gu, gv = (ju * res).sum(1), (jv * res).sum(1)
+        mu = self.damping[sel] * 0.5 * (a + c) + torch.finfo(dtype).tiny
+        a, c = a + mu, c + mu
+        det = a * c - b * b
+        return torch.stack([-(c * gu - b * gv) / det, -(a * gv - b * gu) / det], 1)
 
     def _gauss_newton_step(self, sel, dtype):
         """``(P, 2)`` damped Gauss–Newton step ``−(JᵀJ + μ I)⁻¹ Jᵀ r`` of points ``sel``."""

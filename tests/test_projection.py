@@ -35,7 +35,7 @@ def test_foot_points_are_as_close_as_brute_force(scene):
     # Brute force over ~1.3M surface samples is an upper bound of the true distance.
     assert np.mean(d <= brute + 1e-9 * diag) >= 0.999
     assert (d - brute).max() <= 5e-3 * diag  # rare other local minima stay close
-    assert fp.converged.float().mean() >= 0.98  # the rest converge linearly near EVs
+    assert fp.converged.float().mean() >= 0.999  # (0.98 before the Newton rounds)
 
 
 def test_residual_is_normal_to_the_surface_at_converged_foot_points(scene):
@@ -64,6 +64,25 @@ def test_warm_start_from_previous_foot_points(scene):
     again = foot_points(surf, moved, pts, previous=first)
     cold = foot_points(surf, moved, pts)
     assert np.mean(again.distance.numpy() <= cold.distance.numpy() + 1e-12) >= 0.999
+
+
+def test_points_far_inside_a_curved_surface_converge():
+    # Gauss–Newton converges linearly, at a rate of about the distance over the radius of
+    # curvature: points halfway to the centre of a sphere-like surface take ~30 rounds to reach
+    # 1e-9 (2 % of them converged within the 16 allowed); the Newton rounds (exact second
+    # derivatives) that follow the first ones converge quadratically.
+    import trimesh
+
+    ico = trimesh.creation.icosphere(subdivisions=2)
+    surf = loopdiff.LoopSurface(np.asarray(ico.faces))
+    x = torch.from_numpy(np.asarray(ico.vertices, dtype=np.float64))
+    rng = np.random.default_rng(0)
+    d = rng.standard_normal((2000, 3))
+    pts = torch.from_numpy(0.45 * d / np.linalg.norm(d, axis=1, keepdims=True))
+    fp = foot_points(surf, x, pts, tolerance=1e-9)
+    brute, _ = cKDTree(surf.tessellate(x, 6)[0].numpy()).query(pts.numpy())
+    assert fp.converged.float().mean() >= 0.99
+    assert np.all(fp.distance.numpy() <= brute + 1e-12)
 
 
 def test_bad_points_are_rejected(scene):
