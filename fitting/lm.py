@@ -21,7 +21,7 @@ import numpy as np
 
 from .objective import LinearTerms
 
-__all__ = ["LMResult", "load_solver", "solve_lm"]
+__all__ = ["LMResult", "load_solver", "pack_terms", "solve_lm"]
 
 
 @dataclass
@@ -54,8 +54,9 @@ def load_solver() -> None:
 def _residual(x: Any, args: Any) -> Any:
     """Stacked weighted residuals (module level, so JAX's compilation cache is reused).
 
-    ``packed`` groups terms that share their rows of ``A`` (the tangent and point terms at the
-    same foot points): ``A X`` is gathered once per group, and once transposed (scatter-added).
+    ``packed`` (:func:`pack_terms`) groups terms that share their rows of ``A`` (the tangent and
+    point terms at the same foot points): ``A X`` is gathered once per group, and once
+    transposed (scatter-added).
     """
     import jax.numpy as jnp
 
@@ -69,6 +70,39 @@ def _residual(x: Any, args: Any) -> Any:
                 diff = jnp.sum(diff * t["normal"], axis=1, keepdims=True)
             out.append((t["sqrt_w"][:, None] * diff).reshape(-1))
     return jnp.concatenate(out)
+
+
+def pack_terms(terms: LinearTerms) -> list[dict[str, Any]]:
+    """The terms as JAX arrays for :func:`_residual`: per group of terms sharing rows
+    (:meth:`LinearTerms.groups`) the rows' ``index`` and ``value`` and per term its
+    ``target``, ``sqrt_w`` and ``normal``, rows padded with zero weight to a multiple of 1,024
+    so that repeated outer iterations hit JAX's compilation cache.
+
+    A single padded width per group, although rows have 12 to ~24 nonzeros: the torch
+    objective buckets rows by width (:mod:`fitting.ell`), but here the compiled solve with
+    four buckets took 1–1.5 s longer to compile (3.2–4.2 s instead of 2.4–2.8 s) for
+    0.1–0.15 s less per solve (bunny scan, 2,000 faces): a loss for fits of ~10 iterations.
+    """
+    packed: list[dict[str, Any]] = []
+    for group in terms.groups():
+        rows = -(-len(group[0]["index"]) // 1024) * 1024
+        parts = []
+        for t in group:
+            part = {
+                "target": _pad_rows(t["target"], rows),
+                "sqrt_w": _pad_rows(np.sqrt(t["weight"]), rows),
+            }
+            if "normal" in t:
+                part["normal"] = _pad_rows(t["normal"], rows)
+            parts.append(part)
+        packed.append(
+            {
+                "index": _pad_rows(group[0]["index"], rows),
+                "value": _pad_rows(group[0]["value"], rows),
+                "parts": parts,
+            }
+        )
+    return packed
 
 
 def _pad_rows(val: np.ndarray, rows: int) -> Any:
@@ -118,26 +152,7 @@ def solve_lm(
     """
     _, jnp, lx, optx = _jax()
     diag = terms.diag
-    packed: list[dict[str, Any]] = []
-    last: dict[str, np.ndarray] | None = None
-    for t in terms.terms:
-        rows = -(-len(t["index"]) // 1024) * 1024  # pad rows too, for the compilation cache
-        part = {
-            "target": _pad_rows(t["target"], rows),
-            "sqrt_w": _pad_rows(np.sqrt(t["weight"]), rows),
-            **({"normal": _pad_rows(t["normal"], rows)} if "normal" in t else {}),
-        }
-        if last is not None and t["index"] is last["index"] and t["value"] is last["value"]:
-            packed[-1]["parts"].append(part)  # the same rows of A: gathered once
-        else:
-            packed.append(
-                {
-                    "index": _pad_rows(t["index"], rows),
-                    "value": _pad_rows(t["value"], rows),
-                    "parts": [part],
-                }
-            )
-        last = t
+    packed = pack_terms(terms)
     root, inverse_root = _block_jacobi(terms, len(vertices))
     linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
     if method == "lm":

@@ -22,7 +22,7 @@ divided by the data's bounding-box diagonal, so weights are scale-free.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 from loopdiff import LoopSurface
 from loopdiff.tessellate import face_centroids
 
+from .ell import bucket_rows
 from .projection import FootPoints
 
 __all__ = ["FitWeights", "LinearTerms", "build_terms", "robust_weights", "thin_plate_rows"]
@@ -85,20 +86,55 @@ class LinearTerms:
 
     terms: list[dict[str, np.ndarray]]
     diag: float
+    _torch_layout: list | None = field(default=None, init=False, repr=False, compare=False)
+
+    def groups(self) -> list[list[dict[str, np.ndarray]]]:
+        """Consecutive terms that share their rows of ``A`` (the same ``index`` and ``value``
+        arrays: the tangent and point terms at the same foot points), so that a consumer forms
+        ``A X`` once per group."""
+        out: list[list[dict[str, np.ndarray]]] = []
+        for t in self.terms:
+            if out and t["index"] is out[-1][0]["index"] and t["value"] is out[-1][0]["value"]:
+                out[-1].append(t)
+            else:
+                out.append([t])
+        return out
 
     def torch_loss(self, x: torch.Tensor) -> torch.Tensor:
-        """The objective (sum of squared weighted residuals) for ``x`` ``(V, 3)``, in torch."""
+        """The objective (sum of squared weighted residuals) for ``x`` ``(V, 3)``, in torch.
+
+        Rows are bucketed by their nonzeros (:mod:`fitting.ell`) and ``A X`` is gathered once
+        per group of terms sharing rows; the layout is built on the first call (an optimizer
+        calls this many times for the same terms)."""
+        if self._torch_layout is None:
+            self._torch_layout = [_torch_group(g) for g in self.groups()]
         total = x.new_zeros(())
-        for t in self.terms:
-            idx = torch.from_numpy(t["index"])
-            val = torch.from_numpy(t["value"]).to(x.dtype)
-            ax = (val[:, :, None] * x[idx]).sum(1)
-            diff = (ax - torch.from_numpy(t["target"]).to(x.dtype)) / self.diag
-            if "normal" in t:
-                diff = (diff * torch.from_numpy(t["normal"]).to(x.dtype)).sum(1, keepdim=True)
-            w = torch.from_numpy(t["weight"]).to(x.dtype)
-            total = total + (w[:, None] * diff * diff).sum()
+        for buckets, parts in self._torch_layout:
+            ax = torch.cat([(v.to(x.dtype)[:, :, None] * x[i]).sum(1) for i, v in buckets])
+            for target, normal, weight in parts:
+                diff = (ax - target.to(x.dtype)) / self.diag
+                if normal is not None:
+                    diff = (diff * normal.to(x.dtype)).sum(1, keepdim=True)
+                total = total + (weight.to(x.dtype)[:, None] * diff * diff).sum()
         return total
+
+
+def _torch_group(group: list[dict[str, np.ndarray]]) -> tuple[list, list]:
+    """``(buckets, parts)`` of one group of terms: ``(index, value)`` tensors per bucket and
+    ``(target, normal | None, weight)`` per term, rows in bucket order."""
+    b = bucket_rows(group[0]["index"], group[0]["value"])
+    buckets = [
+        (torch.from_numpy(i), torch.from_numpy(v)) for i, v in zip(b.index, b.value, strict=True)
+    ]
+    parts = [
+        (
+            torch.from_numpy(b.take(t["target"])),
+            torch.from_numpy(b.take(t["normal"])) if "normal" in t else None,
+            torch.from_numpy(b.take(t["weight"])),
+        )
+        for t in group
+    ]
+    return buckets, parts
 
 
 def robust_threshold(distance: np.ndarray, scale: float, floor: float = 0.0) -> float:

@@ -10,7 +10,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 import loopdiff
-from fitting.lm import _jax, _pad_rows, _residual
+from fitting.lm import _jax, _residual, pack_terms
 from fitting.objective import (
     FitWeights,
     build_terms,
@@ -71,14 +71,8 @@ def test_jax_residual_is_the_torch_objective(scene):
     # function, and the same gradient (JAX's transpose of the residual's linearization).
     terms, x = scene
     jax, jnp, _, _ = _jax()
-    packed = []
-    for t in terms.terms:
-        part = {"target": _pad_rows(t["target"], len(t["target"])), "sqrt_w": jnp.sqrt(t["weight"])}
-        if "normal" in t:
-            part["normal"] = jnp.asarray(t["normal"])
-        packed.append(
-            {"index": jnp.asarray(t["index"]), "value": jnp.asarray(t["value"]), "parts": [part]}
-        )
+    packed = pack_terms(terms)  # rows padded with zero weight: the same sum of squares
+    assert len(packed) == 4  # tangent and point terms share their rows
 
     def loss(y):
         r = _residual(y, (packed, terms.diag))
