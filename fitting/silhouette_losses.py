@@ -77,7 +77,7 @@ def hull_loss(
     pixels: torch.Tensor,
     outside: torch.Tensor,
     scale: float,
-    margin: float = 2.0,
+    margin: float = 0.5,
     delta: float = 1.0,
 ) -> torch.Tensor:
     """Mean over views and points of ``ρ(max(d − margin, 0)) / scale²``: surface points that
@@ -87,9 +87,11 @@ def hull_loss(
     at ``pixels`` ``(N, P, 2)`` (``(column, row)``, integer pixel centres; points off the image
     take the value at its border).  The mask's edge lies half a pixel beyond its outermost pixel
     centres and the true contour within another half pixel of that (the mask is quantized), so
-    the true surface has ``d ≤ 1``.  Points within ``margin`` pixels cost nothing: the contour
-    itself is the image terms' business, and the distance map's pixel-grid kinks (its gradient
-    jumps between pixels, and exceeds 1 near the mask's corners) would otherwise roughen it.
+    the true surface has ``d ≤ 1``.  Points within ``margin`` pixels cost nothing; with the
+    default ½ px, true contour points cost at most ~¼ px², small against the image terms that
+    place the contour, but a slight inward pull all the same — against carving concave notches
+    a few pixels deep that a wider margin leaves nearly free (the trade-off, measured, is in
+    :class:`fitting.silhouettes.SilhouetteWeights`).
     ``ρ`` is the
     pseudo-Huber penalty ``2 δ² (√(1 + (r/δ)²) − 1)`` (pixels²): ``r²`` within a pixel or so,
     ``2 δ r`` beyond, so that a start far outside the target does not flood Adam's gradient

@@ -80,16 +80,26 @@ class SilhouetteWeights:
         thin_plate: thin-plate energy of the limit surface, relative to that of the start.
         laplacian: squared umbrella Laplacian of the control mesh, relative to the start's
             mean squared edge length.
-        hull: rendered surface points projecting more than 2 px outside a target silhouette,
-            by how far (pseudo-Huber, in image widths squared, hence the large weight;
-            :func:`fitting.silhouette_losses.hull_loss`).  Zero at the truth; it carves surface
+        hull: rendered surface points projecting more than ``hull_margin`` outside a target
+            silhouette, by how far (pseudo-Huber, in image widths squared, hence the large
+            weight; :func:`fitting.silhouette_losses.hull_loss`).  Near zero at the truth (see
+            ``hull_margin``); it carves surface
             that bridges a concavity seen from some view (between legs, under a chin), where
             the image terms have no gradient.  From icospheres (12 views, 256²): held-out IoU
-            0.967 → 0.970 on Spot.  The margin and a ramp-in over each stage keep it from
-            stalling fits that start far outside (a sphere a third too large: IoU 0.975 after
-            80 steps, 0.989 without the term); a quadratic term with a ½ px margin gave Spot
-            0.974 but shrank or stalled that sphere (the masks' pixel quantization pushes
-            true contour points inward).
+            0.967 → 0.970 on Spot.  A ramp-in over each stage keeps it from stalling fits
+            that start far outside (a sphere a third too large: IoU 0.975 after 80 steps, 0.989
+            without the term).
+        hull_margin: pixels outside a target silhouette that the hull term leaves free
+            (:func:`fitting.silhouette_losses.hull_loss`).  ½ px carves concave notches a few
+            pixels deep that a 2 px margin left bridged (training views too): from icospheres,
+            12 views at 256², held-out IoU 2 → ½ px: Stanford bunny 0.968 → 0.970, Spot
+            0.970 → 0.975 (Chamfer 0.0083 → 0.0078 and 0.0059 → 0.0052 of the diagonal), and
+            on meshes not used to choose it teapot 0.954 → 0.957, fandisk 0.972 → 0.978,
+            suzanne 0.969 → 0.972, beetle 0.878 → 0.881.  The price is a sub-pixel inward
+            pull where the fit is right: quantized masks put true contour points up to 1 px
+            beyond the outermost mask pixels, and a sphere fitted at 96² came out 1.2 % (0.4
+            px) small with ½ px, 0.6 % with 1 px, unbiased with 2 px.  Use 1 for near-convex
+            objects.
     """
 
     iou: float = 1.0
@@ -97,6 +107,7 @@ class SilhouetteWeights:
     thin_plate: float = 0.002
     laplacian: float = 0.0
     hull: float = 1e4
+    hull_margin: float = 0.5
 
 
 @dataclass
@@ -569,7 +580,7 @@ def _loss(
         loss = loss + w.distance * distance_loss(sil, stage.outside, stage.inside, stage.width)
     if w.hull:
         pix, _ = project(stage.cameras, pts)
-        loss = loss + w.hull * hull_loss(pix, stage.outside, stage.width)
+        loss = loss + w.hull * hull_loss(pix, stage.outside, stage.width, margin=w.hull_margin)
     if w.thin_plate:
         loss = loss + w.thin_plate * obj.thin_plate(x) / obj.tp0
     if w.laplacian:

@@ -32,7 +32,11 @@ def sphere_views():
     return truth, faces, cams, hard_silhouettes(truth, faces, cams)
 
 
-def test_fit_recovers_a_spheres_radius_from_its_masks(sphere_views):
+@pytest.mark.parametrize(("margin", "radius_range"), [(1.0, (0.297, 0.303)), (0.5, (0.294, 0.3))])
+def test_fit_recovers_a_spheres_radius_from_its_masks(sphere_views, margin, radius_range):
+    # With the hull term's default ½ px margin the fit is pulled inward by a fraction of a pixel
+    # (0.4 px here: the trade-off documented in SilhouetteWeights); with 1 px it is within a
+    # third of a pixel (0.003) of the truth.
     _, _, cams, masks = sphere_views
     start = trimesh.creation.icosphere(subdivisions=2)
     res = fitting.fit_silhouettes(
@@ -44,10 +48,11 @@ def test_fit_recovers_a_spheres_radius_from_its_masks(sphere_views):
         stages=((1, 120),),
         eval_every=10,
         learning_rate=3e-3,  # far start: larger steps than the visual-hull default
+        weights=fitting.SilhouetteWeights(hull_margin=margin),
     )
     pts, _ = res.surface.tessellate(torch.from_numpy(res.vertices), 2)
     radius = pts.norm(dim=1)
-    assert abs(float(radius.mean()) - 0.3) < 0.003  # a third of a pixel at this scale
+    assert radius_range[0] < float(radius.mean()) < radius_range[1]
     assert float(radius.std()) < 0.006
     assert res.metrics["iou"] > 0.98
     measured = [h["iou"] for h in res.history if "iou" in h]
@@ -94,12 +99,15 @@ def test_hull_loss_measures_how_far_points_project_outside():
     mask = torch.zeros(1, 32, 32, dtype=torch.float64)
     mask[0, 8:24, 8:24] = 1.0  # pixel centres 8..23: the contour is at 7.5 and 23.5
     outside, _ = distance_transforms(mask)
-    # inside, on the contour, 4 pixels right of the last inside centre, between two centres
-    pix = torch.tensor([[[15.0, 15.0], [23.5, 15.0], [27.0, 15.0], [27.5, 15.0]]])
+    # inside, just beyond the last inside centre (within the margin), 4 pixels right of it,
+    # between two centres
+    pix = torch.tensor(
+        [[[15.0, 15.0], [23.25, 15.0], [27.0, 15.0], [27.5, 15.0]]], dtype=torch.float64
+    )
     pix.requires_grad_(True)
     loss = hull_loss(pix, outside, 32.0)
-    # margin 2 px, pseudo-Huber 2(√(1 + r²) − 1) beyond it: r = 4 − 2 and 4.5 − 2
-    rho = [2 * (np.sqrt(1 + r * r) - 1) for r in (2.0, 2.5)]
+    # margin ½ px, pseudo-Huber 2(√(1 + r²) − 1) beyond it: r = 4 − ½ and 4.5 − ½
+    rho = [2 * (np.sqrt(1 + r * r) - 1) for r in (3.5, 4.0)]
     assert float(loss.detach()) == pytest.approx(sum(rho) / 4 / 32**2, rel=1e-12)
     loss.backward()
     assert pix.grad is not None
@@ -111,10 +119,12 @@ def test_hull_loss_measures_how_far_points_project_outside():
 def test_hull_loss_is_near_zero_on_the_true_surface(sphere_views):
     truth, _, cams, masks = sphere_views
     outside, _ = distance_transforms(masks.double())
-    losses = [float(hull_loss(project(cams, truth * s)[0], outside, 96.0)) for s in (1, 1.05, 1.10)]
-    # the truth projects within a pixel of the masks' edges: inside the 2 px margin, so it costs
-    # nothing; a 5 % larger sphere sticks out by ~1.2 px beyond the masks, 10 % by ~2.4 px
-    assert losses[0] == 0.0 and losses[1] == 0.0 < losses[2]
+    scales = (0.98, 1.0, 1.05, 1.10)
+    losses = [float(hull_loss(project(cams, truth * s)[0], outside, 96.0)) for s in scales]
+    # the truth projects within a pixel of the masks' edges, mostly within the ½ px margin: it
+    # costs 1 % of what a 5 % larger sphere (~1.2 px beyond the masks) does; a smaller one nothing
+    assert losses[0] == 0.0
+    assert 0.0 < losses[1] < 0.02 * losses[2] < losses[3]
 
 
 def test_pyramid_cameras_see_the_downsampled_masks(sphere_views):
