@@ -58,7 +58,7 @@ METHODS = ("adam", "lbfgs")
 DEFAULT_STAGES = ((1, 150),)
 #: A schedule for starts far from the target (an icosphere): coarse levels first, larger steps
 #: (use with ``learning_rate=6e-3``; Spot from an icosphere, 12 views at 256²: held-out IoU
-#: 0.970 in these 390 steps (bunny 0.968), against 0.972 (bunny 0.975) from the visual hull in
+#: 0.975 in these 390 steps (bunny 0.970), against 0.977 (bunny 0.979) from the visual hull in
 #: 150).
 FAR_STAGES = ((4, 60), (2, 80), (1, 250))
 #: Training-view IoU of the start above which the near schedule is used by default.
@@ -86,20 +86,20 @@ class SilhouetteWeights:
             ``hull_margin``); it carves surface
             that bridges a concavity seen from some view (between legs, under a chin), where
             the image terms have no gradient.  From icospheres (12 views, 256²): held-out IoU
-            0.967 → 0.970 on Spot.  A ramp-in over each stage keeps it from stalling fits
-            that start far outside (a sphere a third too large: IoU 0.975 after 80 steps, 0.989
-            without the term).
+            0.967 → 0.970 on Spot (2 px margin).  A ramp-in over each stage keeps it from
+            stalling fits that start far outside (a sphere a third too large: IoU 0.975 after
+            80 steps, 0.989 without the term).
         hull_margin: pixels outside a target silhouette that the hull term leaves free
             (:func:`fitting.silhouette_losses.hull_loss`).  ½ px carves concave notches a few
             pixels deep that a 2 px margin left bridged (training views too): from icospheres,
             12 views at 256², held-out IoU 2 → ½ px: Stanford bunny 0.968 → 0.970, Spot
-            0.970 → 0.975 (Chamfer 0.0083 → 0.0078 and 0.0059 → 0.0052 of the diagonal), and
+            0.970 → 0.975 (Chamfer 0.0083 → 0.0078 and 0.0059 → 0.0053 of the diagonal), and
             on meshes not used to choose it teapot 0.954 → 0.957, fandisk 0.972 → 0.978,
             suzanne 0.969 → 0.972, beetle 0.878 → 0.881.  The price is a sub-pixel inward
             pull where the fit is right: quantized masks put true contour points up to 1 px
             beyond the outermost mask pixels, and a sphere fitted at 96² came out 1.2 % (0.4
-            px) small with ½ px, 0.6 % with 1 px, unbiased with 2 px.  Use 1 for near-convex
-            objects.
+            px) small with ½ px (IoU 0.983), 0.6 % with 1 px (0.989), within 0.3 % with 2 px.
+            Use 1 for near-convex objects.
     """
 
     iou: float = 1.0
