@@ -116,9 +116,10 @@ def foot_points(
             active = torch.nonzero(~state.converged).squeeze(1)
             if active.numel() == 0:
                 break
-            # The last few per cent of the points take Newton steps (exact second derivatives):
-            # Gauss–Newton converges only linearly where the distance is not small against the
-            # curvature radius, and those points took half of a warm start's rounds here.
+            # Points still moving after a few rounds, or the last few per cent of them, take
+            # Newton steps (exact second derivatives): Gauss–Newton converges only linearly
+            # where the distance is not small against the curvature radius, and such points
+            # took half of a warm start's rounds on the bunny scan.
             newton = it >= _NEWTON_AFTER or active.numel() <= _NEWTON_FRACTION * len(state.face)
             for start in range(0, active.numel(), chunk):
                 state.step(surf, x, pts, active[start : start + chunk], tolerance, newton)
