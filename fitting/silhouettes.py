@@ -60,7 +60,7 @@ DEFAULT_STAGES = ((1, 150),)
 #: (use with ``learning_rate=6e-3``; Spot from an icosphere, 12 views at 256²: held-out IoU
 #: 0.975 in these 390 steps (bunny 0.970), against 0.977 (bunny 0.979) from the visual hull in
 #: 150).
-FAR_STAGES = ((4, 60), (2, 80), (1, 250))
+FAR_STAGES = ((4, 60), (2, 80), (1, 400))
 #: Training-view IoU of the start above which the near schedule is used by default.
 _NEAR_IOU = 0.9
 #: Steps over which Adam's rate ramps up at the start of every stage.
@@ -252,6 +252,11 @@ class _Objective:
         grid = surf.tessellation(level)
         face, uv = torch.from_numpy(grid.face), torch.from_numpy(grid.uv)
         self.points = surf.basis_map(face, uv)
+        # The hull term samples the surface one level finer than it is rendered: a rendered
+        # triangle can span a concave notch of a silhouette with all three corners inside the
+        # mask, and only points inside the triangle see the notch.
+        hull = surf.tessellation(level + 1)
+        self.hull_points = surf.basis_map(torch.from_numpy(hull.face), torch.from_numpy(hull.uv))
         self.triangles = torch.from_numpy(grid.triangles)
         centroid = loopdiff.tessellate.face_centroids(1)
         qf = torch.from_numpy(np.repeat(np.arange(surf.num_faces), len(centroid)))
@@ -579,7 +584,7 @@ def _loss(
     if w.distance:
         loss = loss + w.distance * distance_loss(sil, stage.outside, stage.inside, stage.width)
     if w.hull:
-        pix, _ = project(stage.cameras, pts)
+        pix, _ = project(stage.cameras, obj.hull_points @ x)
         loss = loss + w.hull * hull_loss(pix, stage.outside, stage.width, margin=w.hull_margin)
     if w.thin_plate:
         loss = loss + w.thin_plate * obj.thin_plate(x) / obj.tp0
