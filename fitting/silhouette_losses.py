@@ -13,6 +13,9 @@
   sheet of surface spanning a concavity (between two legs) projects *inside* the fitted
   silhouette, where they have no gradient; this term pushes each such point back towards the
   target from every view that sees the gap, and is zero at the truth.
+- :func:`normal_consistency`: ``1 − cos`` of the angle between the normals of every two
+  triangles sharing an edge of the rendered tessellation (:func:`adjacent_triangles`), a
+  regularizer against creases and folds of the rendered mesh.
 - :func:`mask_pyramid`: the targets at coarser resolutions (kornia ``build_pyramid``: Gaussian
   blur then a factor-2 bilinear resampling), and :func:`scale_cameras`, the cameras that see the
   same scene at that resolution, for coarse-to-fine fitting.
@@ -29,10 +32,12 @@ import torch
 from kornia.geometry.camera import PinholeCamera
 
 __all__ = [
+    "adjacent_triangles",
     "distance_loss",
     "distance_transforms",
     "hull_loss",
     "mask_pyramid",
+    "normal_consistency",
     "scale_cameras",
     "sigma_schedule",
     "soft_iou_loss",
@@ -115,6 +120,34 @@ def hull_loss(
     )[:, 0, 0]
     r = torch.relu(d - margin) / delta
     return (2.0 * delta * delta * (torch.sqrt(1.0 + r * r) - 1.0)).mean() / (scale * scale)
+
+
+def adjacent_triangles(triangles: np.ndarray) -> np.ndarray:
+    """``(E, 2)`` indices of the triangle pairs that share an edge (each interior edge once).
+
+    Args:
+        triangles: ``(T, 3)`` vertex indices of a manifold triangle mesh (edges on a boundary,
+            with one triangle, are left out).
+    """
+    tris = np.asarray(triangles, dtype=np.int64)
+    edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(len(tris)), 3)
+    order = np.lexsort((edges[:, 1], edges[:, 0]))
+    edges, owner = edges[order], owner[order]
+    same = np.all(edges[1:] == edges[:-1], axis=1)
+    return np.stack([owner[:-1][same], owner[1:][same]], axis=1)
+
+
+def normal_consistency(
+    points: torch.Tensor, triangles: torch.Tensor, pairs: torch.Tensor
+) -> torch.Tensor:
+    """Mean of ``1 − n_a · n_b`` over the adjacent triangle ``pairs`` (:func:`adjacent_triangles`)
+    of the mesh ``(points (V, 3), triangles (T, 3))``: 0 for a plane, 2 for a pair folded flat
+    onto itself.  Scale-free; differentiable in ``points``."""
+    a, b, c = (points[triangles[:, k]] for k in range(3))
+    n = torch.linalg.cross(b - a, c - a, dim=-1)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(points.dtype).tiny)
+    return (1.0 - (n[pairs[:, 0]] * n[pairs[:, 1]]).sum(-1)).mean()
 
 
 def mask_pyramid(masks: torch.Tensor, levels: int) -> list[torch.Tensor]:

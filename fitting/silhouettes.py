@@ -42,10 +42,12 @@ from loopdiff import LoopSurface
 from .cameras import camera_image_size, check_cameras_match, check_in_front, project
 from .raster import hard_silhouettes, iou, soft_silhouettes
 from .silhouette_losses import (
+    adjacent_triangles,
     distance_loss,
     distance_transforms,
     hull_loss,
     mask_pyramid,
+    normal_consistency,
     scale_cameras,
     sigma_schedule,
     soft_iou_loss,
@@ -58,8 +60,9 @@ METHODS = ("adam", "lbfgs")
 DEFAULT_STAGES = ((1, 150),)
 #: A schedule for starts far from the target (an icosphere): coarse levels first, larger steps
 #: (use with ``learning_rate=6e-3``; Spot from an icosphere, 12 views at 256²: held-out IoU
-#: 0.975 in these 390 steps (bunny 0.970), against 0.977 (bunny 0.979) from the visual hull in
-#: 150).
+#: 0.975 in these 540 steps, 65 s (bunny 0.973, 59 s), against 0.976 (bunny 0.979) from the
+#: visual hull in 150.  With 250 final steps instead of 400 the bunny reached 0.970 (0.9705 with
+#: the hull's finer samples, 0.9702 without).
 FAR_STAGES = ((4, 60), (2, 80), (1, 400))
 #: Training-view IoU of the start above which the near schedule is used by default.
 _NEAR_IOU = 0.9
@@ -92,14 +95,18 @@ class SilhouetteWeights:
         hull_margin: pixels outside a target silhouette that the hull term leaves free
             (:func:`fitting.silhouette_losses.hull_loss`).  ½ px carves concave notches a few
             pixels deep that a 2 px margin left bridged (training views too): from icospheres,
-            12 views at 256², held-out IoU 2 → ½ px: Stanford bunny 0.968 → 0.970, Spot
-            0.970 → 0.975 (Chamfer 0.0083 → 0.0078 and 0.0059 → 0.0053 of the diagonal), and
-            on meshes not used to choose it teapot 0.954 → 0.957, fandisk 0.972 → 0.978,
+            12 views at 256², 390 steps, held-out IoU 2 → ½ px: Stanford bunny 0.968 → 0.970,
+            Spot 0.970 → 0.975 (Chamfer 0.0083 → 0.0078 and 0.0059 → 0.0053 of the diagonal),
+            and on meshes not used to choose it teapot 0.954 → 0.957, fandisk 0.972 → 0.978,
             suzanne 0.969 → 0.972, beetle 0.878 → 0.881.  The price is a sub-pixel inward
             pull where the fit is right: quantized masks put true contour points up to 1 px
             beyond the outermost mask pixels, and a sphere fitted at 96² came out 1.2 % (0.4
             px) small with ½ px (IoU 0.983), 0.6 % with 1 px (0.989), within 0.3 % with 2 px.
             Use 1 for near-convex objects.
+        normal_consistency: ``1 − cos`` between the normals of adjacent rendered triangles
+            (:func:`fitting.silhouette_losses.normal_consistency`).  Off by default: the limit
+            surface is smooth by construction, and its thin-plate energy already penalizes
+            bending (what this term sees of it at the rendered resolution).
     """
 
     iou: float = 1.0
@@ -108,6 +115,7 @@ class SilhouetteWeights:
     laplacian: float = 0.0
     hull: float = 1e4
     hull_margin: float = 0.5
+    normal_consistency: float = 0.0
 
 
 @dataclass
@@ -258,6 +266,7 @@ class _Objective:
         hull = surf.tessellation(level + 1)
         self.hull_points = surf.basis_map(torch.from_numpy(hull.face), torch.from_numpy(hull.uv))
         self.triangles = torch.from_numpy(grid.triangles)
+        self.pairs = torch.from_numpy(adjacent_triangles(grid.triangles))
         centroid = loopdiff.tessellate.face_centroids(1)
         qf = torch.from_numpy(np.repeat(np.arange(surf.num_faces), len(centroid)))
         quv = torch.from_numpy(np.tile(centroid, (surf.num_faces, 1)))
@@ -590,6 +599,8 @@ def _loss(
         loss = loss + w.thin_plate * obj.thin_plate(x) / obj.tp0
     if w.laplacian:
         loss = loss + w.laplacian * obj.laplacian(x)
+    if w.normal_consistency:
+        loss = loss + w.normal_consistency * normal_consistency(pts, obj.triangles, obj.pairs)
     return loss, 1.0 - float(iou_term.detach())
 
 

@@ -14,9 +14,11 @@ import fitting
 from fitting.cameras import camera_sphere, project
 from fitting.raster import hard_silhouettes, soft_silhouettes
 from fitting.silhouette_losses import (
+    adjacent_triangles,
     distance_transforms,
     hull_loss,
     mask_pyramid,
+    normal_consistency,
     scale_cameras,
     sigma_schedule,
     soft_iou_loss,
@@ -125,6 +127,39 @@ def test_hull_loss_is_near_zero_on_the_true_surface(sphere_views):
     # costs 1 % of what a 5 % larger sphere (~1.2 px beyond the masks) does; a smaller one nothing
     assert losses[0] == 0.0
     assert 0.0 < losses[1] < 0.02 * losses[2] < losses[3]
+
+
+def test_normal_consistency_of_folds_planes_and_spheres():
+    # two triangles sharing the edge (0, 1): in a plane, at a right angle, folded flat
+    tris = np.array([[0, 1, 2], [1, 0, 3]])
+    pairs = torch.from_numpy(adjacent_triangles(tris))
+    assert pairs.tolist() == [[0, 1]]
+    t = torch.from_numpy(tris)
+
+    def cost(p3):
+        pts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], p3], dtype=torch.float64)
+        return float(normal_consistency(pts, t, pairs))
+
+    assert cost([0.5, -1, 0]) == pytest.approx(0.0, abs=1e-15)  # coplanar, consistent
+    assert cost([0.5, 0, 1]) == pytest.approx(1.0)  # a right angle
+    assert cost([0.5, 1, 0]) == pytest.approx(2.0)  # folded back onto the first
+    # a finer sphere is smoother; every edge of a closed mesh is shared once
+    costs = []
+    for k in (1, 3):
+        ico = trimesh.creation.icosphere(subdivisions=k)
+        pr = adjacent_triangles(ico.faces)
+        assert len(pr) == len(ico.edges_unique)
+        pts = torch.tensor(ico.vertices)
+        costs.append(float(normal_consistency(pts, torch.tensor(ico.faces), torch.from_numpy(pr))))
+    assert costs[1] < costs[0] / 10
+    pts = torch.tensor(
+        ico.vertices * (1 + 0.05 * np.random.default_rng(0).random((len(ico.vertices), 1)))
+    )
+    pts.requires_grad_(True)
+    f = torch.tensor(ico.faces)
+    assert torch.autograd.gradcheck(
+        lambda p: normal_consistency(p, f, torch.from_numpy(pr)), (pts,)
+    )
 
 
 def test_pyramid_cameras_see_the_downsampled_masks(sphere_views):
