@@ -61,8 +61,8 @@ DEFAULT_STAGES = ((1, 150),)
 #: A schedule for starts far from the target (an icosphere): coarse levels first, larger steps
 #: (use with ``learning_rate=6e-3``; Spot from an icosphere, 12 views at 256²: held-out IoU
 #: 0.975 in these 540 steps, 65 s (bunny 0.973, 59 s), against 0.976 (bunny 0.979) from the
-#: visual hull in 150.  With 250 final steps instead of 400 the bunny reached 0.970 (0.9705 with
-#: the hull's finer samples, 0.9702 without).
+#: visual hull in 150.  With 250 final steps instead of 400 the bunny reached 0.9696–0.9705 (with
+#: or without the hull term's finer samples).
 FAR_STAGES = ((4, 60), (2, 80), (1, 400))
 #: Training-view IoU of the start above which the near schedule is used by default.
 _NEAR_IOU = 0.9
