@@ -1099,8 +1099,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=argparse.SUPPRESS,
         metavar="R:N,...",
         help="coarse to fine, N steps on the masks reduced R times per stage, e.g. "
-        "'4:60,2:80,1:250' (default: '1:150' when the start is close, as the visual hull is, "
-        "else '4:60,2:80,1:250')",
+        "'4:60,2:80,1:400' (default: '1:150' when the start is close, as the visual hull is, "
+        "else '4:60,2:80,1:400')",
     )
     p.add_argument(
         "--time-limit", type=float, metavar="S", help="stop after S seconds (keeps the best mesh)"
