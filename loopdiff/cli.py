@@ -273,13 +273,20 @@ def _is_number(text: str) -> bool:
     return True
 
 
-def _features(args: argparse.Namespace, out: _Output) -> tuple[np.ndarray, np.ndarray, _Features]:
-    """Load ``args.mesh`` and the sharp-feature options of tessellate / evaluate."""
+def _crease_angle(args: argparse.Namespace, source: str) -> float | None:
+    """``--crease-angle`` if it is a dihedral angle in [0, 180) degrees (or not given)."""
     import numpy as np
 
     angle = args.crease_angle
     if angle is not None and not (np.isfinite(angle) and 0 <= angle < 180):
-        raise InputError(args.mesh, f"--crease-angle must be in [0, 180) degrees, got {angle}")
+        raise InputError(source, f"--crease-angle must be in [0, 180) degrees, got {angle}")
+    return angle
+
+
+def _features(args: argparse.Namespace, out: _Output) -> tuple[np.ndarray, np.ndarray, _Features]:
+    """Load ``args.mesh`` and the sharp-feature options of tessellate / evaluate."""
+
+    angle = _crease_angle(args, args.mesh)
     verts, faces, renumber = _read_mesh(args.mesh, args.merge, out)
     features = _Features(angle=angle, boundary=args.boundary)
     if args.creases is not None:
@@ -579,7 +586,6 @@ def cmd_evaluate(args: argparse.Namespace, out: _Output) -> int:
 
 
 def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
-    import numpy as np
 
     # Imported by name so that mypy (configured for loopdiff only) does not follow into the
     # fitting package, which is type-checked on its own.
@@ -606,9 +612,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         raise InputError(source, f"--iterations must be >= 1, got {args.iterations}")
     if args.coarse_to_fine < 0:
         raise InputError(source, f"--coarse-to-fine must be >= 0, got {args.coarse_to_fine}")
-    angle = args.crease_angle
-    if angle is not None and not (np.isfinite(angle) and 0 <= angle < 180):
-        raise InputError(source, f"--crease-angle must be in [0, 180) degrees, got {angle}")
+    angle = _crease_angle(args, source)
     try:
         result = fitting.fit_points(
             points,
