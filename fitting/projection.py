@@ -34,6 +34,8 @@ __all__ = ["FootPoints", "foot_points"]
 # Parameters of the point at fraction s along edge k of a face (edge k runs c_k -> c_{k+1}).
 _EDGE_START = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
 _EDGE_DIR = torch.tensor([[1.0, 0.0], [-1.0, 1.0], [0.0, -1.0]], dtype=torch.float64)
+#: What a Gauss–Newton round needs at a point.
+_FIRST = ("position", "du", "dv")
 
 
 @dataclass
@@ -103,13 +105,15 @@ def foot_points(
         else:
             # The previous foot points are evaluated with their derivatives: where they beat
             # the tessellation seed (almost everywhere in a fit) that is the state's start.
-            pos, du, dv = _evaluate_first_order(surf, x, previous.face, previous.uv, chunk)
+            pos, du, dv = _evaluate_chunked(surf, x, previous.face, previous.uv, chunk, _FIRST)
             better = (pos - pts).norm(dim=1) < torch.from_numpy(dist).to(x.device, x.dtype)
             face = torch.where(better, previous.face, face)
             uv = torch.where(better[:, None], previous.uv.to(x.dtype), uv)
             seeded = torch.nonzero(~better).squeeze(1)
             if seeded.numel():
-                p_s, du_s, dv_s = _evaluate_first_order(surf, x, face[seeded], uv[seeded], chunk)
+                p_s, du_s, dv_s = _evaluate_chunked(
+                    surf, x, face[seeded], uv[seeded], chunk, _FIRST
+                )
                 pos[seeded], du[seeded], dv[seeded] = p_s, du_s, dv_s
             state = _State.from_evaluation(face, uv, pos - pts, du, dv)
         for it in range(iterations):
@@ -124,8 +128,7 @@ def foot_points(
             for start in range(0, active.numel(), chunk):
                 state.step(surf, x, pts, active[start : start + chunk], tolerance, newton)
         face, uv, converged = state.face, state.uv, state.converged
-        res = _evaluate_chunked(surf, x, face, uv, chunk, order=1, full=True)
-        position, normal = res
+        position, normal = _evaluate_chunked(surf, x, face, uv, chunk, ("position", "normal"))
         return FootPoints(
             face=face,
             uv=uv,
@@ -171,13 +174,13 @@ def _seed_samples(
     """
     seed_face, seed_uv = _seed_parameters(surf, level)
     if len(seed_face) > _SEED_CACHE_LIMIT or x.device.type != "cpu":
-        samples = _evaluate_chunked(
+        (samples,) = _evaluate_chunked(
             surf,
             x,
             torch.from_numpy(seed_face).to(x.device),
             torch.from_numpy(seed_uv).to(x.device, x.dtype),
             chunk,
-            0,
+            ("position",),
         )
         return samples, seed_face, seed_uv
     maps = _SEED_MAPS.setdefault(surf, {})
@@ -187,31 +190,25 @@ def _seed_samples(
     return samples, seed_face, seed_uv
 
 
-def _evaluate_first_order(
-    surf: LoopSurface, x: torch.Tensor, face: torch.Tensor, uv: torch.Tensor, chunk: int
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(position, du, dv)``, each ``(N, 3)``, evaluated in chunks."""
-    pos, du, dv = [], [], []
+def _evaluate_chunked(
+    surf: LoopSurface,
+    x: torch.Tensor,
+    face: torch.Tensor,
+    uv: torch.Tensor,
+    chunk: int,
+    fields: tuple[str, ...],
+) -> list[torch.Tensor]:
+    """The :class:`loopdiff.LimitEvaluation` ``fields`` (``"position"``, ``"du"``, ``"dv"``,
+    ``"normal"``), each ``(N, 3)``, evaluated ``chunk`` points at a time."""
+    order = 0 if fields == ("position",) else 1
+    parts: list[list[torch.Tensor]] = [[] for _ in fields]
     for s in range(0, face.numel(), chunk):
-        r = surf.evaluate(x, face[s : s + chunk], uv[s : s + chunk], order=1, normal=False)
-        pos.append(r.position)
-        du.append(r.du)
-        dv.append(r.dv)
-    return torch.cat(pos), torch.cat(du), torch.cat(dv)
-
-
-def _evaluate_chunked(surf, x, face, uv, chunk, order, full=False):
-    pos, nrm = [], []
-    for start in range(0, face.numel(), chunk):
         r = surf.evaluate(
-            x, face[start : start + chunk], uv[start : start + chunk], order=order, normal=full
+            x, face[s : s + chunk], uv[s : s + chunk], order=order, normal="normal" in fields
         )
-        pos.append(r.position)
-        if full:
-            nrm.append(r.normal)
-    if full:
-        return torch.cat(pos), torch.cat(nrm)
-    return torch.cat(pos)
+        for out, name in zip(parts, fields, strict=True):
+            out.append(getattr(r, name))
+    return [torch.cat(p) for p in parts]
 
 
 @dataclass
@@ -232,7 +229,7 @@ class _State:
 
     @classmethod
     def start(cls, surf, x, pts, face, uv, chunk):
-        pos, du, dv = _evaluate_first_order(surf, x, face, uv, chunk)
+        pos, du, dv = _evaluate_chunked(surf, x, face, uv, chunk, _FIRST)
         return cls.from_evaluation(face, uv, pos - pts, du, dv)
 
     @classmethod
