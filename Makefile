@@ -57,6 +57,7 @@ $(VENV)/.docs-stamp: $(VENV)/.stamp pyproject.toml constraints.txt
 bench: $(VENV)/.stamp
 	@set -e; for f in benchmarks/*.py; do \
 		[ -e "$$f" ] || continue; \
+		case "$${f##*/}" in _*) continue;; esac; \
 		echo "== $$f"; $(PY) "$$f"; \
 	done
 

@@ -39,8 +39,6 @@ import argparse
 import json
 import os
 import platform
-import resource
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -48,6 +46,7 @@ from functools import cache
 from pathlib import Path
 
 import numpy as np
+from _cases import peak_rss_mb, run_case
 
 from loopdiff.io import save_json
 
@@ -275,10 +274,6 @@ def _flip_edges(v: np.ndarray, f: np.ndarray, frac: float, seed: int):
     return v, f
 
 
-def _peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
 def _random_params(nf: int, count: int, seed: int):
     rng = np.random.default_rng(seed)
     face = rng.integers(nf, size=count)
@@ -319,7 +314,7 @@ def case_throughput(mesh: Mesh, points: int, dtype: str) -> dict:
         "points_per_second": points / best,
         "construct_seconds": construct,
         "first_call_seconds": first_call,
-        "peak_rss_mb": _peak_mb(),
+        "peak_rss_mb": peak_rss_mb(),
         "stats": {
             "faces": len(f),
             "vertices": len(v),
@@ -375,7 +370,7 @@ def case_fixed_map(mesh: Mesh, points: int) -> dict:
         "build_seconds": build,
         "forward_backward_seconds": _forward_backward(w, torch.from_numpy(v)),
         "nnz_per_point": w.matrix.nnz / points,
-        "peak_rss_mb": _peak_mb(),
+        "peak_rss_mb": peak_rss_mb(),
     }
 
 
@@ -469,13 +464,8 @@ def case_opensubdiv(mesh: Mesh, points: int) -> dict | None:
 
 
 def _run_case(name: str, kind: str, args: dict) -> object:
-    """Run one case in a fresh interpreter (clean peak memory)."""
-    cmd = [sys.executable, __file__, "--case", json.dumps({"mesh": name, "kind": kind, **args})]
-    out = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ})
-    if out.returncode != 0:
-        sys.stderr.write(out.stderr)
-        raise RuntimeError(f"case {kind} on {name} failed (exit {out.returncode}), see above")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    """Run one case in a fresh interpreter (clean peak memory; :func:`_cases.run_case`)."""
+    return run_case(__file__, "--case", {"mesh": name, "kind": kind, **args}, f"{kind} on {name}")
 
 
 def _child(spec: dict) -> None:

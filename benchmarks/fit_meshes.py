@@ -25,12 +25,11 @@ import argparse
 import json
 import os
 import platform
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _cases import run_case
 
 from loopdiff.io import save_json
 
@@ -109,15 +108,6 @@ def case(spec: dict) -> dict:
     return out
 
 
-def _run(spec: dict) -> dict:
-    cmd = [sys.executable, __file__, "--child", json.dumps(spec)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        print(proc.stderr[-3000:], file=sys.stderr)
-        raise RuntimeError(f"case {spec} failed")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
-
-
 def _print_row(label: str, faces: int, r: dict) -> None:
     if "error" in r:
         print(
@@ -172,7 +162,8 @@ def main() -> None:
                 angle = CREASES[name]
                 variants.append((f"{n}_creases{angle:g}", f"{name} {angle:g}°", angle))
             for key, label, angle in variants:
-                r = rows[key] = _run({"name": name, "faces": n, "creases": angle})
+                spec = {"name": name, "faces": n, "creases": angle}
+                r = rows[key] = run_case(__file__, "--child", spec, str(spec))
                 _print_row(label, n, r)
         report["meshes"][name] = rows
     RESULTS.mkdir(exist_ok=True)

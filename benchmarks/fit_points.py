@@ -34,13 +34,12 @@ import json
 import os
 import platform
 import resource
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from _cases import peak_rss_mb, run_case
 
 from loopdiff.io import save_json
 
@@ -71,10 +70,6 @@ def _scan(quick: bool) -> tuple[np.ndarray, float, str]:
 
     scan = synthetic_scan(40_000 if quick else 300_000, seed=1)
     return scan.points, scan.diagonal, "synthetic torus scan"
-
-
-def _peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _cpu_seconds() -> float:
@@ -118,7 +113,7 @@ def case_protocol(spec: dict) -> dict:
         "iterations": res.metrics["iterations"],
         "status": res.metrics["status"],
         **_rms(res.distances, diag),
-        "peak_mb": _peak_mb(),
+        "peak_mb": peak_rss_mb(),
     }
 
 
@@ -146,7 +141,7 @@ def case_method(spec: dict) -> dict:
         "status": res.metrics["status"],
         "curve": curve,
         **_rms(res.distances, diag),
-        "peak_mb": _peak_mb(),
+        "peak_mb": peak_rss_mb(),
     }
 
 
@@ -187,7 +182,7 @@ def case_coarse_to_fine(spec: dict) -> dict:
         "stages": res.metrics["stages"],
         "curve": curve,
         **_rms(res.distances, diag),
-        "peak_mb": _peak_mb(),
+        "peak_mb": peak_rss_mb(),
     }
 
 
@@ -227,7 +222,7 @@ def case_foot_points(spec: dict) -> dict:
         "cold_converged": float(cold.converged.double().mean()),
         "warm_converged": float(warm.converged.double().mean()),
         "torch_threads": torch.get_num_threads(),
-        "peak_mb": _peak_mb(),
+        "peak_mb": peak_rss_mb(),
     }
 
 
@@ -241,13 +236,8 @@ CASES = {
 
 
 def _run_case(kind: str, spec: dict) -> object:
-    """Run one case in a fresh interpreter; its JSON result is the last line of stdout."""
-    cmd = [sys.executable, __file__, "--child", json.dumps({"kind": kind, **spec})]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        print(proc.stderr[-3000:], file=sys.stderr)
-        raise RuntimeError(f"case {kind} {spec} failed")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    """Run one case in a fresh interpreter (:func:`_cases.run_case`)."""
+    return run_case(__file__, "--child", {"kind": kind, **spec}, f"{kind} {spec}")
 
 
 def _time_to(curve: list[dict], target: float) -> float | None:
