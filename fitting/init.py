@@ -178,6 +178,15 @@ _NO_VOLUME = (
 )
 
 
+class _NoVolumeError(ValueError):
+    """The points enclose no volume (``initial_mesh(surface="auto")`` then meshes a sheet)."""
+
+
+#: Default radius up to which holes in an open sheet are bridged, as a fraction of the diagonal.
+_SHEET_FILL = 1.0 / 8.0
+SURFACES = ("auto", "closed", "open")
+
+
 def _voxels(lo: np.ndarray, hi: np.ndarray, h: float) -> float:
     """Voxels of a fine grid of size h over [lo, hi] with its padding (about)."""
     return float(np.prod(np.ceil((hi - lo) / h) + 12))
@@ -340,7 +349,7 @@ def _solid_surface(
     field = d_out - np.minimum(d_in, rs + 0.5 * h)
     field = ndi.gaussian_filter(field, 0.7)
     if not field.max() > 0:
-        raise ValueError(_NO_VOLUME)
+        raise _NoVolumeError(_NO_VOLUME)
     verts, tris, _, _ = marching_cubes(field, 0.0, spacing=(h, h, h), allow_degenerate=False)
     verts = verts + grid.origin + 0.5 * h
     return _largest_component(verts, tris.astype(np.int64))
@@ -409,9 +418,9 @@ def _remove_face_pairs(tris: np.ndarray) -> np.ndarray:
         tris = tris[~drop]
 
 
-def _is_valid(verts: np.ndarray, tris: np.ndarray) -> bool:
+def _is_valid(verts: np.ndarray, tris: np.ndarray, allow_boundary: bool = False) -> bool:
     try:
-        MeshTopology.from_faces(tris, len(verts))
+        MeshTopology.from_faces(tris, len(verts), allow_boundary=allow_boundary)
     except TopologyError:
         return False
     return True
@@ -563,27 +572,65 @@ def _refine(
 def _quadric_collapse(
     verts: np.ndarray, tris: np.ndarray, target: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric edge collapses (Garland & Heckbert) that keep a closed manifold manifold.
+    """Quadric edge collapses (Garland & Heckbert) that keep a manifold manifold.
 
-    A slow, careful decimator for the last few collapses where ``fast_simplification`` (which
-    checks no link condition) fails: an edge ``(a, b)`` collapses only if ``a`` and ``b`` share
-    exactly the two neighbours opposite it (the link condition, so the topology is kept), those
-    keep valence >= 3, and no other face turns over.
+    A slow, careful decimator for the collapses that ``fast_simplification`` (which checks no
+    link condition) cannot be trusted with: an edge ``(a, b)`` collapses only if ``a`` and ``b``
+    share exactly the two neighbours opposite it (the link condition, so the topology is kept),
+    those keep valence >= 3, and no other face turns over.
+
+    An open mesh is closed first by one virtual vertex per boundary loop, joined to every edge
+    of the loop.  The closed link condition then covers boundaries too: a boundary edge may
+    collapse (its two neighbours are the face's third vertex and the virtual one), an inner
+    edge between two boundary vertices may not (three common neighbours: it would pinch the
+    mesh into a bow-tie).  The virtual vertices and faces take no part in costs or turn-over
+    tests and are dropped at the end.  A plane through each boundary edge, perpendicular to
+    its face, is added to the quadrics of its ends (Garland & Heckbert's boundary constraint,
+    weighted by the edge's squared length), so that the boundary keeps its place and shape.
     """
     import heapq
 
+    from .sheet import boundary_loops
+
     verts = verts.astype(np.float64).copy()
     tris = tris.copy()
-    nv = len(verts)
+    real_faces = len(tris)
     a0, b0, c0 = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     n = np.cross(b0 - a0, c0 - a0)
     area = 0.5 * np.linalg.norm(n, axis=1)
     unit = n / np.maximum(2.0 * area, 1e-300)[:, None]
     plane = np.concatenate([unit, -np.einsum("ij,ij->i", unit, a0)[:, None]], axis=1)
+    loops = boundary_loops(tris)
+    nv = len(verts) + len(loops)
     quad = np.zeros((nv, 4, 4))
     kf = area[:, None, None] * plane[:, :, None] * plane[:, None, :]
     for k in range(3):
         np.add.at(quad, tris[:, k], kf)
+    if loops:
+        starts = np.concatenate(loops)
+        ends = np.concatenate([np.roll(lp, -1) for lp in loops])
+        # The face of each boundary edge a -> b (boundary edges run as in their face).
+        half = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+        key = half[:, 0] * nv + half[:, 1]
+        order = np.argsort(key)
+        where = order[np.searchsorted(key[order], starts * nv + ends)]
+        face = where % len(tris)
+        edge = verts[ends] - verts[starts]
+        side = np.cross(edge, unit[face])
+        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-300)
+        bplane = np.concatenate([side, -np.einsum("ij,ij->i", side, verts[starts])[:, None]], 1)
+        kb = np.einsum("e,ei,ej->eij", np.einsum("ij,ij->i", edge, edge), bplane, bplane)
+        np.add.at(quad, starts, kb)
+        np.add.at(quad, ends, kb)
+        virtual = np.concatenate(
+            [np.full(len(lp), len(verts) + i, dtype=np.int64) for i, lp in enumerate(loops)]
+        )
+        centres = np.array([verts[lp].mean(axis=0) for lp in loops])
+        verts = np.concatenate([verts, centres])
+        tris = np.concatenate([tris, np.stack([ends, starts, virtual], axis=1)])
+    is_virtual = np.zeros(nv, dtype=bool)
+    is_virtual[nv - len(loops) :] = True
+    virtual_face = np.arange(len(tris)) >= real_faces
     vfaces: list[set[int]] = [set() for _ in range(nv)]
     for f, tri in enumerate(tris.tolist()):
         for v in tri:
@@ -615,13 +662,17 @@ def _quadric_collapse(
         return costs[e, i], x[e, i]
 
     def push(a: np.ndarray, b: np.ndarray) -> None:
+        real = ~is_virtual[a] & ~is_virtual[b]
+        a, b = a[real], b[real]
+        if len(a) == 0:
+            return
         for c, i, j in zip(best(a, b)[0].tolist(), a.tolist(), b.tolist(), strict=True):
             heapq.heappush(heap, (c, i, j, version[i], version[j]))
 
     heap: list[tuple[float, int, int, int, int]] = []
     edges = _edges(tris)
     push(edges[:, 0], edges[:, 1])
-    count = len(tris)
+    count = real_faces
     vertices_left = len(np.unique(tris))
     while count > target and heap and vertices_left > 4:
         _, a, b, sa, sb = heapq.heappop(heap)
@@ -635,16 +686,18 @@ def _quadric_collapse(
         if any(len(neighbours(c)) <= 3 for c in common) or len(na | nb) - 2 < 3:
             continue
         x = best(np.array([a]), np.array([b]))[1][0]
-        ring = np.array(sorted((vfaces[a] | vfaces[b]) - shared))
-        p = verts[tris[ring]]
-        old = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-        p[(tris[ring] == a) | (tris[ring] == b)] = x
-        new = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-        lim = 0.05 * np.linalg.norm(old, axis=1) * np.linalg.norm(new, axis=1)
-        if (np.einsum("ij,ij->i", old, new) <= lim).any():
-            continue
+        ring = np.array(sorted(f for f in (vfaces[a] | vfaces[b]) - shared if not virtual_face[f]))
+        if len(ring):
+            p = verts[tris[ring]]
+            old = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            p[(tris[ring] == a) | (tris[ring] == b)] = x
+            new = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            lim = 0.05 * np.linalg.norm(old, axis=1) * np.linalg.norm(new, axis=1)
+            if (np.einsum("ij,ij->i", old, new) <= lim).any():
+                continue
         for f in shared:
             alive[f] = False
+            count -= int(not virtual_face[f])
             for v in tris[f].tolist():
                 vfaces[v].discard(f)
         for f in vfaces[b]:
@@ -655,52 +708,71 @@ def _quadric_collapse(
         quad[a] += quad[b]
         version[a] += 1
         version[b] += 1
-        count -= 2
         vertices_left -= 1
         ring_v = np.array(sorted(neighbours(a)))
         push(np.minimum(ring_v, a), np.maximum(ring_v, a))
-    return _compact(verts, tris[alive])
+    return _compact(verts, tris[alive & ~virtual_face])
 
 
 def _decimate(
-    verts: np.ndarray, tris: np.ndarray, target: int, euler: int
+    verts: np.ndarray, tris: np.ndarray, target: int, euler: int, boundary_loops: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Decimate to ``target`` faces, keeping a valid closed mesh of Euler characteristic
-    ``euler``.
+    """Decimate to ``target`` faces, keeping a valid mesh of Euler characteristic ``euler``
+    (closed, or with ``boundary_loops`` boundary loops).
 
     ``fast_simplification`` does the work; its results are repaired (back-to-back face pairs
-    removed) and validated, with a few slightly different targets.  If none is valid, the
-    smallest valid result of a larger target is finished by :func:`_quadric_collapse`.
+    removed; on open meshes also the smaller fans of bow-tie vertices, which its collapses of
+    edges between two boundary vertices leave) and validated, with a few slightly different
+    targets.  If none is valid, the smallest valid result of a larger target is finished by
+    :func:`_quadric_collapse`.
     """
     import fast_simplification
 
+    from .sheet import boundary_loops as loops_of
+    from .sheet import bowtie_fans, edge_components, major_components
+
     lo, hi = (1 - _FACE_TOLERANCE) * target, (1 + _FACE_TOLERANCE) * target
+    open_ = boundary_loops > 0
+    parts = int(edge_components(tris).max()) + 1 if open_ else 0
+
+    def valid(vd: np.ndarray, fd: np.ndarray) -> bool:
+        if not _is_valid(vd, fd, allow_boundary=open_) or _euler(fd) != euler:
+            return False
+        return not open_ or len(loops_of(fd)) == boundary_loops
 
     def attempt(count: int) -> tuple[np.ndarray, np.ndarray] | None:
         if count >= len(tris):
             return verts, tris
         vd, fd = fast_simplification.simplify(verts, tris, target_count=count)
         fd = _remove_face_pairs(np.asarray(fd, dtype=np.int64))
+        for _cascade in range(10 if open_ else 0):  # a dropped fan can leave a new bow-tie
+            fans = bowtie_fans(fd) if len(fd) else np.zeros(0, dtype=np.int64)
+            if not fans.size:
+                break
+            fd = np.delete(fd, fans, axis=0)
         if len(fd) == 0:
             return None
         vd, fd = _compact(np.asarray(vd, dtype=np.float64), fd)
-        if not _is_valid(vd, fd) or _euler(fd) != euler:
-            return None
-        return vd, fd
+        if open_:  # faces cut off by removing bow-tie fans: keep as many parts as there were
+            vd, fd = major_components(vd, fd, least=1, count=parts)
+        return (vd, fd) if valid(vd, fd) else None
 
     target_even = target + target % 2
-    for shift in (0, 2, -2, 4, -4):
+    # On open meshes the bow-tie repair cuts notches into the boundary as deep as a face: the
+    # careful decimator, which keeps boundaries manifold, does the last collapses from faces a
+    # quarter of the final size.
+    for shift in () if open_ else (0, 2, -2, 4, -4):
         result = attempt(target_even + shift)
         if result is not None and lo <= len(result[1]) <= hi:
             return result
-    count = float(target_even)
+    count = float(4 * target_even if open_ else target_even)
     while True:  # a valid coarser start for the careful decimator
         count *= 1.3
         result = attempt(int(count) + int(count) % 2)
         if result is not None:
             break
     vd, fd = _quadric_collapse(result[0], result[1], target_even)
-    if not lo <= len(fd) <= hi or not _is_valid(vd, fd) or _euler(fd) != euler:
+    if not lo <= len(fd) <= hi or not valid(vd, fd):
         raise RuntimeError(
             f"could not decimate to {target} faces without changing the topology (the closest "
             f"valid mesh has {len(fd)} faces); ask for more faces"
@@ -717,14 +789,20 @@ def initial_mesh(
     closing: float | None = None,
     seed: int = 0,
     refine: int = 3,
+    surface: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A closed, manifold, outward-oriented triangle mesh of about ``faces`` faces near ``points``.
+    """A manifold triangle mesh of about ``faces`` faces near ``points``: closed and
+    outward-oriented, or open where the points sample a sheet.
 
     Meant as the initial control mesh of a Loop-surface fit.  Works from the points alone (no
     normals) and tolerates holes in the data (they are bridged by a smooth cap), noise,
     misregistered overlaps and outliers.  The mesh is the largest closed surface found, with the
     genus of the data as far as the voxel resolution resolves it; every vertex has valence >= 3,
     so :class:`loopdiff.LoopSurface` accepts it.  The module docstring describes the method.
+    Points that enclose no volume even with holes bridged (a single range scan, a terrain, a
+    plane) get an open mesh instead (:mod:`fitting.sheet`): one side of the thin shell around
+    them, its boundary near the data's, its holes up to ``closing`` (default an eighth of the
+    diagonal) bridged.
 
     Args:
         points: ``(N, 3)`` scan points (at least 10; NumPy array, sequence or torch tensor).
@@ -738,15 +816,20 @@ def initial_mesh(
         seed: seed of the random subsets of points used for estimates and refinement.
         refine: iterations of the final point-to-plane least-squares of the vertex positions
             (0: keep the decimated positions).
+        surface: ``"auto"`` (default: closed if the points enclose a volume, else open),
+            ``"closed"`` (raise instead of meshing a sheet) or ``"open"`` (mesh a sheet
+            directly: for a single range scan of a closed object, whose hole bridging might
+            otherwise close it).
 
     Returns:
-        ``(vertices, faces)``: ``(V, 3)`` float64 and ``(F, 3)`` int64, counter-clockwise seen
-        from outside (positive signed volume).
+        ``(vertices, faces)``: ``(V, 3)`` float64 and ``(F, 3)`` int64; a closed mesh is
+        counter-clockwise seen from outside (positive signed volume), an open one consistently
+        oriented.
 
     Raises:
         ValueError: bad points (empty, wrong shape, NaN / Inf, fewer than 10, all identical),
-            bad arguments, or points that enclose no volume even with holes bridged (an open
-            surface such as a single plane or hemisphere).
+            bad arguments, points that enclose no volume with ``surface="closed"``, or points
+            that look neither closed nor like a sheet.
         RuntimeError: when no valid mesh of that size could be made (e.g. far too few faces for
             the genus of the data).
 
@@ -764,6 +847,8 @@ def initial_mesh(
     closing = _check_length(closing, "closing")
     if not isinstance(refine, (int, np.integer)) or isinstance(refine, bool) or refine < 0:
         raise ValueError(f"refine must be a non-negative integer, got {refine!r}")
+    if surface not in SURFACES:
+        raise ValueError(f"surface must be one of {SURFACES}, got {surface!r}")
     rng = np.random.default_rng(seed)
 
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -782,6 +867,17 @@ def initial_mesh(
     else:
         divisions = _DEFAULT_DIVISIONS * max(1.0, np.sqrt(target / _FACES_AT_DEFAULT))
         h = diag / min(divisions, _MAX_DIVISIONS)
+
+    def sheet() -> tuple[np.ndarray, np.ndarray]:
+        from .sheet import open_mesh
+
+        radius = closing if closing is not None else _SHEET_FILL * diag
+        t = max(1.5 * h, 2.5 * spacing)  # the closed surface's band radius
+        v, f = open_mesh(pts, tree, h, t, target, radius, rng, int(refine))
+        return _finish(v, f, pts, h, rng, closed=False)
+
+    if surface == "open":
+        return sheet()
     hc = max(diag / _COARSE_DIVISIONS, 2.0 * h)
     seeds = _coarse_seeds(pts, lo, hi, hc, closing)
     if not seeds.inside.any() and closing is None and hc > h:
@@ -791,7 +887,7 @@ def initial_mesh(
             seeds = fine
     hollow = bool(seeds.inside.any())
 
-    def surface(h: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def fine_surface(h: float) -> tuple[np.ndarray, np.ndarray, float]:
         """The fine surface.  Where the voxel topology is fragile (sparse data at the rims of
         holes can leave a tunnel), its Euler characteristic differs from that of the coarse
         closing: then retry on a shifted grid and with a larger band, and keep the first that
@@ -813,21 +909,34 @@ def initial_mesh(
         )
         return results[0]
 
-    for _pass in range(3):
-        verts, tris, rs = surface(h)
-        if not hollow:
-            # No enclosed cavity: the closing of the points.  A thin closed object gives a
-            # solid of some thickness; an open surface gives a sliver, which is refused.
-            a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
-            area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
-            if abs(_signed_volume(verts, tris)) < 0.25 * h * area:
-                raise ValueError(_NO_VOLUME)
-        if len(tris) >= 4 * target or h_user is not None:
-            break
-        finer = h * np.sqrt(len(tris) / (6.0 * target))  # for the requested count
-        if _voxels(lo, hi, finer) > _MAX_VOXELS:
-            break
-        h = finer
+    h_sheet = h
+    try:
+        for _pass in range(3):
+            verts, tris, rs = fine_surface(h)
+            if not hollow:
+                # No enclosed cavity: the closing of the points.  A thin closed object gives a
+                # solid of some thickness; an open surface gives a sliver.
+                a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+                area = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+                if abs(_signed_volume(verts, tris)) < 0.25 * h * area:
+                    raise _NoVolumeError(_NO_VOLUME)
+            if len(tris) >= 4 * target or h_user is not None:
+                break
+            finer = h * np.sqrt(len(tris) / (6.0 * target))  # for the requested count
+            if _voxels(lo, hi, finer) > _MAX_VOXELS:
+                break
+            h = finer
+    except _NoVolumeError:
+        if surface == "closed":
+            raise
+        h = h_sheet
+        warnings.warn(
+            "the points enclose no volume even with holes bridged: meshed as an open surface "
+            "(surface='closed' refuses instead)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return sheet()
     if not hollow:
         warnings.warn(
             "the points enclose no cavity even with holes bridged up to "
@@ -852,16 +961,30 @@ def initial_mesh(
         verts = _refine(verts, tris, sub, int(refine))
     if _signed_volume(verts, tris) < 0:
         tris = tris[:, ::-1].copy()
-    MeshTopology.from_faces(tris, len(verts))  # final guarantee; raises if anything slipped
+    return _finish(verts, tris, pts, h, rng, closed=True)
+
+
+def _finish(
+    verts: np.ndarray,
+    tris: np.ndarray,
+    pts: np.ndarray,
+    h: float,
+    rng: np.random.Generator,
+    closed: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the initial mesh, warn where it leaves many points far away, return it."""
+    # The final guarantee; raises if anything slipped.
+    MeshTopology.from_faces(tris, len(verts), allow_boundary=not closed)
     covered = _coverage(verts, tris, pts, 3.0 * h, rng)
     if covered < _MIN_COVERAGE:
+        what = "the largest closed surface found" if closed else "one side of the largest sheet"
         warnings.warn(
-            f"the initial mesh (the largest closed surface found) is within {3.0 * h:g} (3 "
-            f"voxels) of only {covered:.0%} of the points: the data has separate parts (only "
-            "the largest is meshed) or open sheets, and a fit from this mesh leaves the rest "
-            "unexplained (fit the parts separately, or pass your own control mesh as init)",
+            f"the initial mesh ({what}) is within {3.0 * h:g} (3 voxels) of only {covered:.0%} "
+            "of the points: the data has separate parts (only the largest is meshed) or open "
+            "sheets, and a fit from this mesh leaves the rest unexplained (fit the parts "
+            "separately, or pass your own control mesh as init)",
             RuntimeWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     return np.ascontiguousarray(verts, dtype=np.float64), np.ascontiguousarray(tris, np.int64)
 

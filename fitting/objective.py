@@ -35,7 +35,14 @@ from loopdiff.tessellate import face_centroids
 from .ell import bucket_rows
 from .projection import FootPoints
 
-__all__ = ["FitWeights", "LinearTerms", "build_terms", "robust_weights", "thin_plate_rows"]
+__all__ = [
+    "FitWeights",
+    "LinearTerms",
+    "build_terms",
+    "distance_normals",
+    "robust_weights",
+    "thin_plate_rows",
+]
 
 
 @dataclass(frozen=True)
@@ -215,6 +222,35 @@ def laplacian_rows(surf: LoopSurface) -> dict[str, np.ndarray]:
     return {"index": index, "value": value, "target": np.zeros((len(index), 3))}
 
 
+#: A foot point whose residual makes a larger angle than this (cosine) with the surface normal
+#: lies on the surface's boundary (or has not converged): its distance is linearized along the
+#: residual instead of the normal.
+_NORMAL_COSINE = 0.99
+
+
+def distance_normals(foot: FootPoints, points: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` unit directions along which the point-to-surface distances are linearized.
+
+    The gradient of ``|x − p|`` at the foot point is the unit residual ``(x − p) / |x − p|``.
+    Inside the surface the residual is along the normal, and the normal (defined also where the
+    point lies on the surface) is used.  A point beyond an open surface's boundary has its foot
+    point on the boundary curve and a residual nearly *tangent* to the surface: the normal would
+    make its tangent-distance row zero, and only the small point-to-point weight would pull the
+    boundary towards it.  There the unit residual is used (signed like the normal).
+    """
+    normal = foot.normal.numpy()
+    res = foot.position.numpy() - points
+    length = np.linalg.norm(res, axis=1)
+    along = np.einsum("ij,ij->i", res, normal)
+    off = np.abs(along) < _NORMAL_COSINE * length
+    if not off.any():
+        return normal
+    out = normal.copy()
+    sign = np.where(along[off] < 0, -1.0, 1.0)
+    out[off] = res[off] * (sign / length[off])[:, None]
+    return out
+
+
 def basis_width(surf: LoopSurface) -> int:
     """Most nonzeros of any row of :meth:`LoopSurface.basis` on this mesh (one probe point per
     leaf patch, at its centre), rounded up to a multiple of 4: a fixed padded width keeps the
@@ -251,7 +287,7 @@ def build_terms(
                 "index": index,
                 "value": value,
                 "target": points,
-                "normal": foot.normal.numpy(),
+                "normal": distance_normals(foot, points),
                 "weight": weights.tangent * rob / n,
             }
         )

@@ -105,6 +105,7 @@ def fit_points(
     write_outputs: bool = True,
     adaptive_damping: bool = True,
     creases: float | tuple[object, object] | None = None,
+    surface: str = "auto",
 ) -> FitResult:
     """Fit the limit surface of a Loop control mesh to ``points``.
 
@@ -149,6 +150,9 @@ def fit_points(
             3.0e-4 for the decimation).  Not a default: a coarse mesh of a smooth shape has
             large dihedral angles too (Spot, 500 faces, 40°: 5.7e-4 against 4.1e-4 smooth).
             Kept in the checkpoint, so ``resume`` continues with the same creases.
+        surface: the automatic initial mesh: ``"auto"`` (closed where the points enclose a
+            volume, else open: a single range scan, a terrain), ``"closed"`` or ``"open"``
+            (:func:`fitting.init.initial_mesh`).  Ignored with ``init`` or ``resume``.
 
     Returns:
         :class:`FitResult`.
@@ -178,6 +182,7 @@ def fit_points(
                 "progress": progress,
                 "write_outputs": write_outputs,
                 "adaptive_damping": adaptive_damping,
+                "surface": surface,
             },
         )
     if method not in METHODS:
@@ -206,7 +211,7 @@ def fit_points(
     if resume is None and init is None:
         from .init import initial_mesh
 
-        v0, f0 = initial_mesh(pts, faces=faces, seed=seed)
+        v0, f0 = initial_mesh(pts, faces=faces, seed=seed, surface=surface)
     init_seconds = time.perf_counter() - t_init
     if resume is None:
         sharp = _creases(creases, v0, f0)
@@ -364,7 +369,12 @@ def _fit_coarse_to_fine(
     if init is None:
         from .init import initial_mesh
 
-        v, f = initial_mesh(pts, faces=max(faces // 4**levels, 20), seed=options["seed"])
+        v, f = initial_mesh(
+            pts,
+            faces=max(faces // 4**levels, 20),
+            seed=options["seed"],
+            surface=options["surface"],
+        )
     else:
         from .init import mesh_from_user
 

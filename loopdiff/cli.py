@@ -627,6 +627,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             coarse_to_fine=args.coarse_to_fine,
             adaptive_damping=not args.fixed_damping,
             creases=angle,
+            surface=args.surface,
         )
     except ValueError as exc:
         raise InputError(source, str(exc)) from exc
@@ -1054,6 +1055,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DEG",
         help="make every edge of the initial control mesh whose dihedral angle exceeds DEG an "
         "infinitely sharp crease (CAD-like data; smooth by default)",
+    )
+    p.add_argument(
+        "--surface",
+        choices=("auto", "closed", "open"),
+        default="auto",
+        help="the built initial mesh: closed where the points enclose a volume, else open (a "
+        "single range scan, a terrain); closed: refuse open data; open: always a sheet",
     )
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output folder")
     p.set_defaults(func=cmd_fit_points)

@@ -124,8 +124,15 @@ def test_explicit_resolution_and_closing():
     pts = pts[pts[:, 2] < 0.8]  # a hole of radius 0.6
     v, f = initial_mesh(pts, 800, resolution=0.04, closing=0.7, refine=0)
     check_closed_mesh(v, f, euler=2)
+    # Too small for the hole: surface="closed" refuses; by default the points are meshed as
+    # what they then are, a sphere with a hole (tests/test_sheet.py checks such meshes).
     with pytest.raises(ValueError, match="closing"):
-        initial_mesh(pts, 800, resolution=0.05, closing=0.1)  # too small for the hole
+        initial_mesh(pts, 800, resolution=0.05, closing=0.1, surface="closed")
+    with pytest.warns(RuntimeWarning, match="open surface"):
+        v, f = initial_mesh(pts, 800, resolution=0.05, closing=0.1)
+    MeshTopology.from_faces(f, len(v), allow_boundary=True)
+    assert euler_characteristic(f) == 1  # a disk
+    assert np.abs(np.linalg.norm(v, axis=1) - 1.0).max() < 0.05
 
 
 def test_thin_closed_object_without_a_cavity():
@@ -188,6 +195,7 @@ def test_bad_points_raise_value_error(points, match):
         ({"resolution": -1.0}, "resolution"),
         ({"closing": float("nan")}, "closing"),
         ({"refine": -1}, "refine"),
+        ({"surface": "solid"}, "surface"),
     ],
 )
 def test_bad_arguments_raise_value_error(kwargs, match):
@@ -196,11 +204,11 @@ def test_bad_arguments_raise_value_error(kwargs, match):
         initial_mesh(pts, **kwargs)
 
 
-def test_points_that_enclose_nothing_raise_value_error():
+def test_points_that_enclose_nothing_raise_value_error_when_closed_is_asked_for():
     rng = np.random.default_rng(8)
     plane = np.c_[rng.uniform(-1, 1, (5000, 2)), np.zeros(5000)]
     with pytest.raises(ValueError, match="enclose"):
-        initial_mesh(plane, 500)
+        initial_mesh(plane, 500, surface="closed")
 
 
 # ------------------------------------------------------------------------- mesh_from_user
@@ -348,15 +356,22 @@ def test_one_part_does_not_warn_about_coverage():
         initial_mesh(pts, 1000)
 
 
-def test_open_shell_of_many_parts_raises_instead_of_meshing_a_pocket():
+def test_open_shell_of_many_parts_is_not_meshed_as_a_pocket():
     # Sutherland's beetle: 33 open parts (a car body with open windows and floor).  At some
     # radius the parts enclose a 14-voxel pocket between them, which used to be taken for the
     # inside of the shape: 88 s of refinement passes for a small closed surface within three
     # voxels of 0 % of the points.  Such pockets are not a cavity; the data encloses no volume.
+    # By default it is meshed as what it is, open sheets (one side of the shell of each part).
     path = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "beetle.obj"
     if not path.exists():
         pytest.skip(f"{path} not found (see ../shared/data)")
     mesh = trimesh.load(path, process=False, force="mesh")
     pts = np.asarray(trimesh.sample.sample_surface(mesh, 100_000, seed=0)[0])
     with pytest.raises(ValueError, match="enclose no volume"):
-        initial_mesh(pts, 2000)
+        initial_mesh(pts, 2000, surface="closed")
+    with pytest.warns(RuntimeWarning, match="open surface"):
+        v, f = initial_mesh(pts, 500)
+    MeshTopology.from_faces(f, len(v), allow_boundary=True)
+    _, dist, _ = trimesh.proximity.closest_point(trimesh.Trimesh(v, f, process=False), pts[::20])
+    diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    assert np.mean(dist < 0.01 * diag) > 0.95
