@@ -226,9 +226,17 @@ def laplacian_rows(surf: LoopSurface) -> dict[str, np.ndarray]:
 #: lies on the surface's boundary (or has not converged): its distance is linearized along the
 #: residual instead of the normal.
 _NORMAL_COSINE = 0.99
+#: ... where it lies farther past the boundary than this many median distances.  Open patch of
+#: tests/test_fit_points.py (noise σ = 1e-3 of the diagonal), fitted limit surface to the true
+#: one, RMS / max: 7.0e-5 / 3.6e-4 with the normal everywhere and with 5 or 8 medians, 1.8e-4 /
+#: 2.8e-3 with the robust threshold (3e-3 of the diagonal: the boundary grew out to the noise),
+#: 3.0e-4 / 4.6e-3 with any residual; the single range scan bun000 (2,000 faces, RMS of all
+#: points): 7.2e-4 with the normal everywhere, 3.4e-4 (robust threshold), 3.6e-4 (8), 5.1e-4
+#: (5: fits of open sheets vary by this much from small changes).
+_BOUNDARY_REACH = 8.0
 
 
-def distance_normals(foot: FootPoints, points: np.ndarray) -> np.ndarray:
+def distance_normals(foot: FootPoints, points: np.ndarray, reach: float) -> np.ndarray:
     """``(N, 3)`` unit directions along which the point-to-surface distances are linearized.
 
     The gradient of ``|x − p|`` at the foot point is the unit residual ``(x − p) / |x − p|``.
@@ -236,19 +244,31 @@ def distance_normals(foot: FootPoints, points: np.ndarray) -> np.ndarray:
     point lies on the surface) is used.  A point beyond an open surface's boundary has its foot
     point on the boundary curve and a residual nearly *tangent* to the surface: the normal would
     make its tangent-distance row zero, and only the small point-to-point weight would pull the
-    boundary towards it.  There the unit residual is used (signed like the normal).
+    boundary towards it.  There the unit residual is used (signed like the normal), where its
+    tangential part exceeds ``reach``: :func:`build_terms` passes a few times the median
+    distance, so that noise carrying points just past a boundary that is right does not pull it
+    outwards (which a fit of the true distance would do, by about the noise), while a boundary
+    that falls short of the data by more is pulled to it.  A point on the surface has no
+    residual direction; it keeps the normal too (``reach > 0``).
     """
     normal = foot.normal.numpy()
     res = foot.position.numpy() - points
     length = np.linalg.norm(res, axis=1)
     along = np.einsum("ij,ij->i", res, normal)
-    off = np.abs(along) < _NORMAL_COSINE * length
+    tangential = np.sqrt(np.maximum(length**2 - along**2, 0.0))
+    off = (np.abs(along) < _NORMAL_COSINE * length) & (tangential > reach)
     if not off.any():
         return normal
     out = normal.copy()
     sign = np.where(along[off] < 0, -1.0, 1.0)
     out[off] = res[off] * (sign / length[off])[:, None]
     return out
+
+
+def _boundary_reach(dist: np.ndarray, diag: float) -> float:
+    """How far past a boundary (tangentially) a point must be to pull it: ``_BOUNDARY_REACH``
+    times the median distance (beyond the noise's tail: the median of ``|N(0, σ)|`` is 0.67 σ)."""
+    return max(_BOUNDARY_REACH * float(np.median(dist)), 1e-9 * diag)
 
 
 def basis_width(surf: LoopSurface) -> int:
@@ -287,7 +307,7 @@ def build_terms(
                 "index": index,
                 "value": value,
                 "target": points,
-                "normal": distance_normals(foot, points),
+                "normal": distance_normals(foot, points, _boundary_reach(dist, diag)),
                 "weight": weights.tangent * rob / n,
             }
         )

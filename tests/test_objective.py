@@ -14,6 +14,7 @@ from fitting.lm import _jax, _residual, pack_terms
 from fitting.objective import (
     FitWeights,
     build_terms,
+    distance_normals,
     laplacian_rows,
     robust_weights,
     thin_plate_rows,
@@ -135,3 +136,23 @@ def test_two_sided_weights_vanish_across_a_hole():
     # sampling spacing); samples across the hole have none.
     assert np.median(w[height > 0.1]) > 0.3
     assert w[height < -0.6].max() < 1e-3 * np.median(w[height > 0.1])
+
+
+def test_distance_is_linearized_along_the_residual_beyond_a_boundary():
+    # An open, planar patch (a hexagon fan around one vertex, z = 0).  A point above its
+    # middle keeps the normal; a point beside it, beyond the boundary, has its foot point on
+    # the boundary curve and a residual in the plane: that direction, not the normal, is the
+    # gradient of its distance.  A point on the surface keeps the normal.
+    t = np.linspace(0.0, 2.0 * np.pi, 7)[:-1]
+    v = np.r_[[[0.0, 0.0, 0.0]], np.c_[np.cos(t), np.sin(t), np.zeros(6)]]
+    f = np.array([[0, 1 + i, 1 + (i + 1) % 6] for i in range(6)])
+    surf = loopdiff.LoopSurface(f)
+    pts = np.array([[0.1, 0.05, 0.3], [2.0, 0.1, 0.0], [0.05, 0.02, 0.0]])
+    foot = foot_points(surf, torch.from_numpy(v), torch.from_numpy(pts), tolerance=1e-12)
+    n = distance_normals(foot, pts, reach=1e-6)
+    assert np.allclose(np.abs(n[0]), [0, 0, 1], atol=1e-9)
+    res = foot.position.numpy()[1] - pts[1]
+    assert np.linalg.norm(res) > 0.5 and abs(res[2]) < 1e-12
+    assert np.allclose(np.abs(n[1] @ res), np.linalg.norm(res))
+    assert abs(n[1][2]) < 1e-9
+    assert np.allclose(np.abs(n[2]), [0, 0, 1], atol=1e-9)
