@@ -7,7 +7,9 @@ surface (:mod:`fitting.sheet`) and fits it.  The baseline is the scan's own mesh
 grid triangulated (neighbouring samples joined, cells with an edge longer than four times the
 median grid spacing left open, as range-scan meshing does), decimated with quadric collapses
 (``fast_simplification``) to the same face count.  Both are scored by the RMS distance of every
-10th point of the scan to the surface, relative to the scan's bounding-box diagonal.
+10th point of the scan to the surface, relative to the scan's bounding-box diagonal; the
+scan's full-resolution grid mesh is scored too (it leaves isolated samples out, so it is not
+a lower bound).
 
 ``python benchmarks/fit_scans.py [--quick]`` prints a table and writes
 ``benchmarks/results/fit_scans.json`` (``--quick``: bun000 only, ``fit_scans_quick.json``).
@@ -89,11 +91,16 @@ def case(spec: dict) -> dict:
         pts, tris, target_reduction=1.0 - spec["faces"] / len(tris)
     )
     d_dec = trimesh.proximity.closest_point(trimesh.Trimesh(vd, fd, process=False), probe)[1]
+    # The scan's full-resolution mesh scores this: isolated samples (no neighbour within the
+    # edge limit) are in no cell, and decimation erodes the ragged boundaries further.
+    d_grid = trimesh.proximity.closest_point(trimesh.Trimesh(pts, tris, process=False), probe)[1]
     out: dict = {
         "points": len(pts),
         "grid_faces": len(tris),
+        "grid_rms": float(np.sqrt(np.mean(d_grid**2)) / diag),
         "decimation_faces": len(fd),
         "decimation_rms": float(np.sqrt(np.mean(d_dec**2)) / diag),
+        "decimation_median": float(np.median(d_dec) / diag),
     }
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -111,6 +118,7 @@ def case(spec: dict) -> dict:
             "fit_faces": len(res.faces),
             "fit_rms": float(np.sqrt(np.mean(res.distances[::10] ** 2)) / diag),
             "fit_p99": float(np.percentile(res.distances, 99) / diag),
+            "fit_median": float(np.median(res.distances[::10]) / diag),
             "seconds": time.perf_counter() - t0,
             "init_seconds": res.metrics["init_seconds"],
             "iterations": res.metrics["iterations"],
@@ -148,8 +156,8 @@ def main() -> None:
         "scans": {},
     }
     print(
-        f"{'scan':12s} {'faces':>5s}  {'decimation':>10s}  {'fit':>9s}  {'ratio':>5s}  "
-        f"{'time':>6s}  parts/loops"
+        f"{'scan':12s} {'faces':>5s}  {'grid mesh':>9s}  {'decimation':>10s}  {'fit':>9s}  "
+        f"{'ratio':>5s}  {'time':>6s}  parts/loops"
     )
     for scan in scans:
         rows = {}
@@ -160,7 +168,8 @@ def main() -> None:
                 print(f"{scan:12s} {n:5d}  {r['decimation_rms']:10.3e}  {r['error'][:60]}")
                 continue
             print(
-                f"{scan:12s} {n:5d}  {r['decimation_rms']:10.3e}  {r['fit_rms']:9.3e}  "
+                f"{scan:12s} {n:5d}  {r['grid_rms']:9.3e}  {r['decimation_rms']:10.3e}  "
+                f"{r['fit_rms']:9.3e}  "
                 f"{r['fit_rms'] / r['decimation_rms']:5.2f}  {r['seconds']:5.1f}s  "
                 f"{r['parts']}/{r['boundary_loops']}"
             )

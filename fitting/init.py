@@ -759,13 +759,14 @@ def _decimate(
 
     target_even = target + target % 2
     # On open meshes the bow-tie repair cuts notches into the boundary as deep as a face: the
-    # careful decimator, which keeps boundaries manifold, does the last collapses from faces a
-    # quarter of the final size.
+    # careful decimator, which keeps boundaries manifold, does the last third of the collapses
+    # (from 1.5 times the faces; from 4 times it took 32 s for the alligator at 2,000 faces,
+    # Python collapses being ~100 times slower than fast_simplification's).
     for shift in () if open_ else (0, 2, -2, 4, -4):
         result = attempt(target_even + shift)
         if result is not None and lo <= len(result[1]) <= hi:
             return result
-    count = float(4 * target_even if open_ else target_even)
+    count = float(1.5 * target_even if open_ else target_even)
     while True:  # a valid coarser start for the careful decimator
         count *= 1.3
         result = attempt(int(count) + int(count) % 2)

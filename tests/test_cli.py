@@ -576,6 +576,33 @@ def test_fit_points_fixed_damping_reaches_fit_points(ico: Path, monkeypatch) -> 
     assert seen == [True, False]
 
 
+def test_fit_points_surface_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # A plane of points: --surface closed refuses it with the initial mesh's reason (exit 2);
+    # the default reaches fit_points as "auto" (checked in-process by a fake, as above).
+    rng = np.random.default_rng(2)
+    np.savetxt(tmp_path / "plane.xyz", np.c_[rng.uniform(-1, 1, (3000, 2)), np.zeros(3000)])
+    from loopdiff.cli import main
+
+    common = ["fit-points", str(tmp_path / "plane.xyz"), "-o", str(tmp_path / "o")]
+    assert main([*common, "--surface", "closed", "--faces", "200"]) == 2
+    assert "enclose no volume" in capsys.readouterr().err
+    import fitting
+
+    seen = []
+
+    def fake(points, **kwargs):
+        seen.append(kwargs["surface"])
+        raise ValueError("stop here")
+
+    monkeypatch = pytest.MonkeyPatch()
+    monkeypatch.setattr(fitting, "fit_points", fake)
+    try:
+        assert main(common) == 2 and main([*common, "--surface", "open"]) == 2
+    finally:
+        monkeypatch.undo()
+    assert seen == ["auto", "open"]
+
+
 def test_fit_points_crease_angle(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # A coarse cube fitted to points on a cube with --crease-angle: its 12 edges (2 control
     # edges each) become creases; a bad angle is an input error naming the value.
