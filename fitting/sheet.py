@@ -12,13 +12,17 @@ to partition.  This module builds an open, manifold, consistently oriented mesh 
    side is that side, consistently oriented because it is part of a closed oriented surface.
 3. **Onto the sheet**: bow-tie vertices are split (:func:`loopdiff.repair_mesh`), the vertices
    projected onto the PCA planes of their nearest points, and the faces that overhang the data
-   (the layer reaches about ``0.87 t`` beyond the sheet's boundary) peeled off the boundary.
-4. **Holes**: boundary loops other than the longest whose length is at most ``2π r`` (a circle
-   of radius ``r``, default an eighth of the diagonal) are holes in the data — a range scan's
-   occlusions — and are bridged by a fan around their centroid; longer loops are kept.
+   (one side reaches up to ``t`` past the sheet's boundary) peeled off the boundary
+   (:func:`peel_overhang`, measured against the data's own gaps).  Separate parts closest to at
+   least 0.2 % of the points are kept (:func:`major_components`).
+4. **Holes**: boundary loops other than the longest of each part whose length is at most
+   ``2π r`` (a circle of radius ``r``, default an eighth of the diagonal) are holes in the data
+   — a range scan's occlusions — and are bridged by a fan around their centroid; longer loops
+   are kept.
 5. **Decimation and refinement** as for closed meshes (:func:`fitting.init._decimate`, which
-   keeps the Euler characteristic and the number of boundary loops, and
-   :func:`fitting.init._refine`).
+   keeps the Euler characteristic and the number of boundary loops — ``fast_simplification`` to
+   1.5 times the faces, then the careful decimator, which closes each boundary loop with a
+   virtual vertex — and :func:`fitting.init._refine`).
 
 The result's boundary is a polyline near the data's boundary; the limit surface of
 :class:`loopdiff.LoopSurface` ends at the cubic B-spline of that polyline.
