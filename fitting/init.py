@@ -568,6 +568,19 @@ def _refine(
     return verts
 
 
+def _refine_on_sample(
+    verts: np.ndarray, tris: np.ndarray, pts: np.ndarray, refine: int, rng: np.random.Generator
+) -> np.ndarray:
+    """:func:`_refine` for ``refine`` iterations against (a random subset of up to
+    ``_REFINE_POINTS`` of) ``pts``; the vertices unchanged for ``refine=0``."""
+    if not refine:
+        return verts
+    sub = pts
+    if len(pts) > _REFINE_POINTS:
+        sub = pts[rng.choice(len(pts), _REFINE_POINTS, replace=False)]
+    return _refine(verts, tris, sub, int(refine))
+
+
 # ----------------------------------------------------------------------------------- decimation
 def _quadric_collapse(
     verts: np.ndarray, tris: np.ndarray, target: int
@@ -729,7 +742,7 @@ def _decimate(
     import fast_simplification
 
     from .sheet import boundary_loops as loops_of
-    from .sheet import bowtie_fans, edge_components, major_components
+    from .sheet import edge_components, major_components, without_bowties
 
     lo, hi = (1 - _FACE_TOLERANCE) * target, (1 + _FACE_TOLERANCE) * target
     open_ = boundary_loops > 0
@@ -745,11 +758,8 @@ def _decimate(
             return verts, tris
         vd, fd = fast_simplification.simplify(verts, tris, target_count=count)
         fd = _remove_face_pairs(np.asarray(fd, dtype=np.int64))
-        for _cascade in range(10 if open_ else 0):  # a dropped fan can leave a new bow-tie
-            fans = bowtie_fans(fd) if len(fd) else np.zeros(0, dtype=np.int64)
-            if not fans.size:
-                break
-            fd = np.delete(fd, fans, axis=0)
+        if open_:
+            fd = fd[without_bowties(fd)]
         if len(fd) == 0:
             return None
         vd, fd = _compact(np.asarray(vd, dtype=np.float64), fd)
@@ -869,16 +879,15 @@ def initial_mesh(
         divisions = _DEFAULT_DIVISIONS * max(1.0, np.sqrt(target / _FACES_AT_DEFAULT))
         h = diag / min(divisions, _MAX_DIVISIONS)
 
-    def sheet() -> tuple[np.ndarray, np.ndarray]:
+    def sheet(h: float) -> tuple[np.ndarray, np.ndarray]:
         from .sheet import open_mesh
 
         radius = closing if closing is not None else _SHEET_FILL * diag
         t = max(1.5 * h, 2.5 * spacing)  # the closed surface's band radius
-        v, f = open_mesh(pts, tree, h, t, target, radius, rng, int(refine))
-        return _finish(v, f, pts, h, rng, closed=False)
+        return open_mesh(pts, tree, h, t, target, radius, rng, int(refine))
 
     if surface == "open":
-        return sheet()
+        return _finish(*sheet(h), pts, h, rng, closed=False)
     hc = max(diag / _COARSE_DIVISIONS, 2.0 * h)
     seeds = _coarse_seeds(pts, lo, hi, hc, closing)
     if not seeds.inside.any() and closing is None and hc > h:
@@ -930,14 +939,14 @@ def initial_mesh(
     except _NoVolumeError:
         if surface == "closed":
             raise
-        h = h_sheet
         warnings.warn(
             "the points enclose no volume even with holes bridged: meshed as an open surface "
             "(surface='closed' refuses instead)",
             RuntimeWarning,
             stacklevel=2,
         )
-        return sheet()
+        # The grid before any refinement for the closed surface.
+        return _finish(*sheet(h_sheet), pts, h_sheet, rng, closed=False)
     if not hollow:
         warnings.warn(
             "the points enclose no cavity even with holes bridged up to "
@@ -955,11 +964,7 @@ def initial_mesh(
     euler = _euler(tris)
     verts = _project_to_points(verts, pts, tree, reach=max(3.0 * h, rs + h))
     verts, tris = _decimate(verts, tris, target, euler)
-    if refine:
-        sub = pts
-        if len(pts) > _REFINE_POINTS:
-            sub = pts[rng.choice(len(pts), _REFINE_POINTS, replace=False)]
-        verts = _refine(verts, tris, sub, int(refine))
+    verts = _refine_on_sample(verts, tris, pts, refine, rng)
     if _signed_volume(verts, tris) < 0:
         tris = tris[:, ::-1].copy()
     return _finish(verts, tris, pts, h, rng, closed=True)

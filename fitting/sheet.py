@@ -38,6 +38,7 @@ from scipy.spatial import cKDTree
 
 __all__ = [
     "boundary_loops",
+    "boundary_vertices",
     "bowtie_fans",
     "edge_components",
     "fill_holes",
@@ -46,6 +47,7 @@ __all__ = [
     "open_mesh",
     "peel_overhang",
     "sheet_shell",
+    "without_bowties",
 ]
 
 #: Points (a regular subset of larger clouds) whose oriented normals tell the sides apart.
@@ -62,7 +64,8 @@ def sheet_shell(
     points: np.ndarray, tree: cKDTree, lo: np.ndarray, hi: np.ndarray, h: float, t: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closed shell ``{x : dist(x, points) = t}`` (marching cubes on a grid of voxel ``h``),
-    largest component: ``(V, 3)`` vertices and ``(F, 3)`` faces, outward oriented."""
+    its parts of at least 20 faces that explain enough points (:func:`major_components`):
+    ``(V, 3)`` vertices and ``(F, 3)`` faces, outward oriented."""
     from skimage.measure import marching_cubes
 
     from .init import _Grid
@@ -204,6 +207,26 @@ def bowtie_fans(tris: np.ndarray) -> np.ndarray:
     return np.unique(np.flatnonzero(np.isin(fan, drop_fans)) // 3)
 
 
+def without_bowties(tris: np.ndarray) -> np.ndarray:
+    """Indices of the faces kept when bow-tie fans (:func:`bowtie_fans`) are dropped until no
+    vertex is a bow-tie (dropping a fan can leave another vertex one)."""
+    keep = np.arange(len(tris))
+    for _cascade in range(10):
+        fans = bowtie_fans(tris[keep]) if len(keep) else np.zeros(0, dtype=np.int64)
+        if not fans.size:
+            break
+        keep = np.delete(keep, fans)
+    return keep
+
+
+def boundary_vertices(tris: np.ndarray, num_vertices: int) -> np.ndarray:
+    """``(V,)`` bool: the vertices on a boundary loop (:func:`boundary_loops`)."""
+    on = np.zeros(num_vertices, dtype=bool)
+    for loop in boundary_loops(tris):
+        on[loop] = True
+    return on
+
+
 def boundary_loops(tris: np.ndarray) -> list[np.ndarray]:
     """Boundary loops of a consistently oriented mesh, each ``(L,)`` vertex indices in the
     order of the faces' boundary edges.
@@ -269,25 +292,18 @@ def peel_overhang(verts: np.ndarray, tris: np.ndarray, tree: cKDTree, reach: flo
     times its median spacing), so the peel does not eat into sparse data.
     """
     far = tree.query(verts[tris].mean(axis=1), workers=-1)[0]
-    on_boundary = np.zeros(len(verts), dtype=bool)
-    for loop in boundary_loops(tris):
-        on_boundary[loop] = True
+    on_boundary = boundary_vertices(tris, len(verts))
     inner = ~on_boundary[tris].any(axis=1)
     if inner.any():
         reach = max(reach, float(np.quantile(far[inner], 0.99)))
     for _ in range(_PEEL_ROUNDS):
-        on_boundary[:] = False
-        for loop in boundary_loops(tris):
-            on_boundary[loop] = True
         drop = on_boundary[tris].any(axis=1) & (far > reach)
         if not drop.any():
             break
         tris, far = tris[~drop], far[~drop]
-        for _cascade in range(10):  # dropping a fan can leave another vertex a bow-tie
-            fans = bowtie_fans(tris)
-            if not fans.size:
-                break
-            tris, far = np.delete(tris, fans, axis=0), np.delete(far, fans)
+        keep = without_bowties(tris)
+        tris, far = tris[keep], far[keep]
+        on_boundary = boundary_vertices(tris, len(verts))
     return tris
 
 
@@ -307,11 +323,10 @@ def open_mesh(
 
     from .init import (
         _MAX_VOXELS,
-        _REFINE_POINTS,
         _decimate,
         _euler,
         _project_to_points,
-        _refine,
+        _refine_on_sample,
         _voxels,
     )
 
@@ -338,9 +353,4 @@ def open_mesh(
     verts, tris, _ = fill_holes(verts, tris, fill_radius)
     loops = len(boundary_loops(tris))
     verts, tris = _decimate(verts, tris, target, _euler(tris), boundary_loops=loops)
-    if refine:
-        sub = points
-        if len(points) > _REFINE_POINTS:
-            sub = points[rng.choice(len(points), _REFINE_POINTS, replace=False)]
-        verts = _refine(verts, tris, sub, int(refine))
-    return verts, tris
+    return _refine_on_sample(verts, tris, points, refine, rng), tris
