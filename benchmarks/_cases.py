@@ -7,10 +7,14 @@ own and no cache (JIT, tables) carries over from an earlier case.  Not a benchma
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import platform
 import resource
 import subprocess
 import sys
+from collections.abc import Callable
 
 
 def run_case(script: str, flag: str, spec: dict, label: str) -> object:
@@ -27,3 +31,29 @@ def run_case(script: str, flag: str, spec: dict, label: str) -> object:
 def peak_rss_mb() -> float:
     """Peak resident memory of this process so far, in MB (Linux reports kB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def main_or_child(
+    description: str, quick_help: str, case: Callable[[dict], object]
+) -> argparse.Namespace | None:
+    """Parse ``--quick`` and the hidden ``--child JSON``.  A child runs ``case(spec)``, prints
+    its JSON result (what :func:`run_case` reads) and gets None; the parent gets its args."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(case(json.loads(args.child))))
+        return None
+    return args
+
+
+def machine() -> dict[str, object]:
+    """The machine a benchmark ran on, for its JSON (the load average tells how busy it was)."""
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "load_average_at_start": os.getloadavg(),
+    }

@@ -21,15 +21,11 @@ faces).
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
-from _cases import run_case
+from _cases import machine, main_or_child, run_case
 
 from loopdiff.io import save_json
 
@@ -123,12 +119,8 @@ def _print_row(label: str, faces: int, r: dict) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="Spot and fandisk at 2,000 faces")
-    ap.add_argument("--child", help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    if args.child:
-        print(json.dumps(case(json.loads(args.child))))
+    args = main_or_child(__doc__.splitlines()[0], "Spot and fandisk at 2,000 faces", case)
+    if args is None:
         return
     if not MESHES.exists():
         print(f"skipped: {MESHES} not found (see ../shared/data)")
@@ -137,12 +129,7 @@ def main() -> None:
     counts = (2000,) if args.quick else FACES
     report: dict = {
         "points": POINTS,
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "load_average_at_start": os.getloadavg(),
-        },
+        "machine": machine(),
         "meshes": {},
     }
     print(

@@ -29,17 +29,14 @@ Usage: ``python benchmarks/fit_points.py [--quick]`` (``--quick``: fewer points,
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
 import resource
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from _cases import peak_rss_mb, run_case
+from _cases import machine, main_or_child, peak_rss_mb, run_case
 
 from loopdiff.io import save_json
 
@@ -267,13 +264,12 @@ def _plot(methods: dict[str, dict], path: Path, adam_final: float) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer points, shorter runs")
-    ap.add_argument("--child", help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    if args.child:
-        spec = json.loads(args.child)
-        print(json.dumps(CASES[spec.pop("kind")](spec)))
+    args = main_or_child(
+        __doc__.splitlines()[0],
+        "fewer points, shorter runs",
+        lambda spec: CASES[spec.pop("kind")](spec),
+    )
+    if args is None:
         return
 
     quick = args.quick
@@ -284,13 +280,7 @@ def main() -> None:
         "data": name,
         "points": len(pts),
         "reference_diagonal": diag,
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor(),
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "load_average_at_start": os.getloadavg(),
-        },
+        "machine": machine(),
     }
 
     # 1. the acceptance protocol

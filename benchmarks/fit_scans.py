@@ -18,15 +18,11 @@ Each case runs in a fresh interpreter.
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
-from _cases import peak_rss_mb, run_case
+from _cases import machine, main_or_child, peak_rss_mb, run_case
 
 from loopdiff.io import save_json
 
@@ -134,12 +130,8 @@ def case(spec: dict) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="bun000 at 2,000 faces only")
-    ap.add_argument("--child", help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    if args.child:
-        print(json.dumps(case(json.loads(args.child))))
+    args = main_or_child(__doc__.splitlines()[0], "bun000 at 2,000 faces only", case)
+    if args is None:
         return
     if not SCANS.exists():
         print(f"skipped: {SCANS} not found (see ../shared/data)")
@@ -147,12 +139,7 @@ def main() -> None:
     scans = ["bun000.ply"] if args.quick else sorted(p.name for p in SCANS.glob("*.ply"))
     counts = (2000,) if args.quick else FACES
     report: dict = {
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "load_average_at_start": os.getloadavg(),
-        },
+        "machine": machine(),
         "scans": {},
     }
     print(
