@@ -68,6 +68,8 @@ from scipy.spatial import cKDTree
 from loopdiff import MeshTopology, TopologyError
 from loopdiff.topology import as_faces
 
+from .flips import equalize_valence
+
 __all__ = ["initial_mesh", "mesh_from_user"]
 
 #: Fine voxels per bounding-box diagonal for up to ``_FACES_AT_DEFAULT`` faces.
@@ -964,6 +966,7 @@ def initial_mesh(
     euler = _euler(tris)
     verts = _project_to_points(verts, pts, tree, reach=max(3.0 * h, rs + h))
     verts, tris = _decimate(verts, tris, target, euler)
+    tris = equalize_valence(verts, tris)
     verts = _refine_on_sample(verts, tris, pts, refine, rng)
     if _signed_volume(verts, tris) < 0:
         tris = tris[:, ::-1].copy()

@@ -321,6 +321,7 @@ def open_mesh(
     docstring): fine voxel ``h``, band radius ``t``; holes up to ``fill_radius`` are bridged."""
     import loopdiff
 
+    from .flips import equalize_valence
     from .init import (
         _MAX_VOXELS,
         _decimate,
@@ -353,4 +354,5 @@ def open_mesh(
     verts, tris, _ = fill_holes(verts, tris, fill_radius)
     loops = len(boundary_loops(tris))
     verts, tris = _decimate(verts, tris, target, _euler(tris), boundary_loops=loops)
+    tris = equalize_valence(verts, tris)
     return _refine_on_sample(verts, tris, points, refine, rng), tris
