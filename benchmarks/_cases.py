@@ -57,3 +57,37 @@ def machine() -> dict[str, object]:
         "python": platform.python_version(),
         "load_average_at_start": os.getloadavg(),
     }
+
+
+#: Area-uniform samples per surface for the reverse (surface-to-data) distance.
+REVERSE_SAMPLES = 20_000
+
+
+def reverse_distances(vertices, faces, to_data: Callable, seed: int = 0):
+    """``(REVERSE_SAMPLES,)`` distances from area-uniform samples of the triangle mesh
+    ``(vertices, faces)`` to the data (``to_data(points) -> distances``).
+
+    The data-to-surface RMS that the benchmarks report cannot see surface where there is no data
+    (an open fit whose boundary overhangs the data's, a bridged hole): this direction can.
+    """
+    import numpy as np
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
+    pts = trimesh.sample.sample_surface(mesh, REVERSE_SAMPLES, seed=seed)[0]
+    return np.asarray(to_data(np.asarray(pts)))
+
+
+def relative_rms(distances, diag: float) -> float:
+    """RMS of ``distances`` relative to the diagonal ``diag``."""
+    import numpy as np
+
+    return float(np.sqrt(np.mean(np.asarray(distances) ** 2)) / diag)
+
+
+def limit_mesh(result, level: int = 2):
+    """``(points, triangles)`` of a fit's limit surface, ``4**level`` triangles per face."""
+    import torch
+
+    pts, tris = result.surface.tessellate(torch.from_numpy(result.vertices), level)
+    return pts.numpy(), tris.numpy()

@@ -7,6 +7,9 @@ the quadric decimation (trimesh + fast-simplification) of the mesh itself to the
 count.  Both are scored on the same every-10th point: RMS point-to-surface distance (exact foot
 points on the limit surface; exact point-to-triangle distances for the decimation), relative to
 the points' bounding-box diagonal.  The decimation sees the true mesh, the fit only the points.
+The other direction is scored too (``*_reverse_rms``): 20,000 area-uniform samples of each
+surface (the fit's limit surface tessellated at level 2) to the true mesh, which sees surface
+where there is none (an open fit's boundary overhanging the data's).
 Fandisk (a CAD part) is also fitted with ``creases=40`` (edges of the initial mesh sharper than
 40° become creases; not the default).  Meshes whose points enclose no volume (one open sheet,
 an open shell of many parts) get ``fitting.initial_mesh``'s error; that is reported, not
@@ -25,7 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _cases import machine, main_or_child, run_case
+from _cases import limit_mesh, machine, main_or_child, relative_rms, reverse_distances, run_case
 
 from loopdiff.io import save_json
 
@@ -71,11 +74,17 @@ def case(spec: dict) -> dict:
     )
     dec = trimesh.Trimesh(vd, fd, process=False)
     d_dec = trimesh.proximity.closest_point(dec, probe)[1]
+    truth = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+
+    def to_truth(x: np.ndarray) -> np.ndarray:
+        return trimesh.proximity.closest_point(truth, x)[1]
+
     out: dict = {
         "mesh_faces": len(mesh.faces),
         "faces": spec["faces"],
         "decimation_faces": len(fd),
         "decimation_rms": float(np.sqrt(np.mean(d_dec**2)) / diag),
+        "decimation_reverse_rms": relative_rms(reverse_distances(vd, fd, to_truth), diag),
     }
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -93,6 +102,7 @@ def case(spec: dict) -> dict:
             "fit_faces": len(res.faces),
             "fit_rms": float(np.sqrt(np.mean(res.distances[::10] ** 2)) / diag),
             "seconds": time.perf_counter() - t0,
+            "fit_reverse_rms": relative_rms(reverse_distances(*limit_mesh(res), to_truth), diag),
             "init_seconds": res.metrics["init_seconds"],
             "iterations": res.metrics["iterations"],
             "creases": res.metrics["creases"],
@@ -114,7 +124,8 @@ def _print_row(label: str, faces: int, r: dict) -> None:
     ratio = r["fit_rms"] / r["decimation_rms"]
     print(
         f"{label:15s} {faces:5d}  {r['decimation_rms']:10.3e}  {r['fit_rms']:9.3e}  "
-        f"{ratio:5.2f}  {r['seconds']:5.1f}s"
+        f"{ratio:5.2f}  {r['seconds']:5.1f}s  "
+        f"{r['decimation_reverse_rms']:9.3e} / {r['fit_reverse_rms']:9.3e}"
     )
 
 
@@ -133,7 +144,8 @@ def main() -> None:
         "meshes": {},
     }
     print(
-        f"{'mesh':15s} {'faces':>5s}  {'decimation':>10s}  {'fit':>9s}  {'ratio':>5s}  {'time':>6s}"
+        f"{'mesh':15s} {'faces':>5s}  {'decimation':>10s}  {'fit':>9s}  {'ratio':>5s}  "
+        f"{'time':>6s}  surface to data: decimation / fit"
     )
     for name in names:
         if not (MESHES / f"{name}.obj").exists():

@@ -9,7 +9,9 @@ median grid spacing left open, as range-scan meshing does), decimated with quadr
 (``fast_simplification``) to the same face count.  Both are scored by the RMS distance of every
 10th point of the scan to the surface, relative to the scan's bounding-box diagonal; the
 scan's full-resolution grid mesh is scored too (it leaves isolated samples out, so it is not
-a lower bound).
+a lower bound).  The other direction is scored too (``*_reverse_rms``): 20,000 area-uniform
+samples of each surface (the fit's limit surface tessellated at level 2) to the nearest scan
+point, which sees surface where there is no data (a boundary overhanging the scan's).
 
 ``python benchmarks/fit_scans.py [--quick]`` prints a table and writes
 ``benchmarks/results/fit_scans.json`` (``--quick``: bun000 only, ``fit_scans_quick.json``).
@@ -22,7 +24,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _cases import machine, main_or_child, peak_rss_mb, run_case
+from _cases import (
+    limit_mesh,
+    machine,
+    main_or_child,
+    peak_rss_mb,
+    relative_rms,
+    reverse_distances,
+    run_case,
+)
+from scipy.spatial import cKDTree
 
 from loopdiff.io import save_json
 
@@ -83,6 +94,11 @@ def case(spec: dict) -> dict:
     pts, tris = read_range_grid(SCANS / spec["scan"])
     diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
     probe = pts[::10]
+    scan_tree = cKDTree(pts)
+
+    def to_scan(x: np.ndarray) -> np.ndarray:
+        return scan_tree.query(x, workers=-1)[0]
+
     vd, fd = fast_simplification.simplify(
         pts, tris, target_reduction=1.0 - spec["faces"] / len(tris)
     )
@@ -97,6 +113,7 @@ def case(spec: dict) -> dict:
         "decimation_faces": len(fd),
         "decimation_rms": float(np.sqrt(np.mean(d_dec**2)) / diag),
         "decimation_median": float(np.median(d_dec) / diag),
+        "decimation_reverse_rms": relative_rms(reverse_distances(vd, fd, to_scan), diag),
     }
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -115,6 +132,7 @@ def case(spec: dict) -> dict:
             "fit_rms": float(np.sqrt(np.mean(res.distances[::10] ** 2)) / diag),
             "fit_p99": float(np.percentile(res.distances, 99) / diag),
             "fit_median": float(np.median(res.distances[::10]) / diag),
+            "fit_reverse_rms": relative_rms(reverse_distances(*limit_mesh(res), to_scan), diag),
             "seconds": time.perf_counter() - t0,
             "init_seconds": res.metrics["init_seconds"],
             "iterations": res.metrics["iterations"],
@@ -144,7 +162,7 @@ def main() -> None:
     }
     print(
         f"{'scan':12s} {'faces':>5s}  {'grid mesh':>9s}  {'decimation':>10s}  {'fit':>9s}  "
-        f"{'ratio':>5s}  {'time':>6s}  parts/loops"
+        f"{'ratio':>5s}  {'time':>6s}  parts/loops  surface to data: decimation / fit"
     )
     for scan in scans:
         rows = {}
@@ -158,7 +176,8 @@ def main() -> None:
                 f"{scan:12s} {n:5d}  {r['grid_rms']:9.3e}  {r['decimation_rms']:10.3e}  "
                 f"{r['fit_rms']:9.3e}  "
                 f"{r['fit_rms'] / r['decimation_rms']:5.2f}  {r['seconds']:5.1f}s  "
-                f"{r['parts']}/{r['boundary_loops']}"
+                f"{r['parts']}/{r['boundary_loops']}  "
+                f"{r['decimation_reverse_rms']:9.3e} / {r['fit_reverse_rms']:9.3e}"
             )
         report["scans"][scan] = rows
     RESULTS.mkdir(exist_ok=True)
