@@ -2,19 +2,21 @@
 
 Quadric decimation ignores connectivity: where the data is flat every collapse costs nothing,
 and the survivors of a planar region end up as fans around a few vertices (on the alligator at
-2,000 faces, 13 vertices of valence above 12, up to 51).  Loop's limit surface near a vertex of
-valence ``n`` is parametrized like ``z ↦ z^(6/n)``: at valence 50 one face's parameter domain
-spans a Jacobian determinant ratio of 10⁵, foot-point Newton iterations crawl (3,000 of 30,000
-points unconverged after 16 rounds), and the subdominant eigenvalue approaches 1, which flattens
-the surface at the vertex.
+2,000 faces, 13 vertices of valence above 12, up to 51).  Loop's limit surface maps the ``n``
+60° corners of a vertex's faces onto one turn, squeezing angles there by ``6/n``; in one face
+at a vertex of 52 faces the Jacobian determinant of the limit parametrization varied by a
+factor of 3·10⁵, and foot-point iterations crawled (3,000 of 30,000 points unconverged after 16
+rounds).  The fit suffers too: a Loop surface's curvature diverges at a vertex of valence
+above 6, and the faces of a fan are slivers.
 
 The flips here swap the diagonal of two faces ``(a, b, c)`` and ``(b, a, d)`` to ``(c, d)`` where
 that lowers ``Σ (valence − ideal)²`` over the four corners (ideal 6 inside, 4 on a boundary,
-valence counted in edges), as in isotropic remeshing (Botsch & Kobbelt 2004), but only where the
-two faces are close to coplanar and stay so after the flip, so that the piecewise-linear shape
-changes little (the refinement that follows the decimation fits the vertices to the data again),
-and only away from feature lines, and never where the flip would duplicate an edge, turn a face over or leave a
-vertex with fewer than three edges.
+valence counted in edges), as in isotropic remeshing (Botsch & Kobbelt 2004).  They are limited
+to fans: one end of the edge must have more than ``ideal + 2`` edges.  They are made only where
+the two faces are close to coplanar and stay so after the flip, so that the piecewise-linear
+shape changes little (the refinement that follows the decimation fits the vertices to the data
+again); only away from feature lines; and never where the flip would duplicate an edge, turn a
+face over or leave a vertex with fewer than three edges.
 """
 
 from __future__ import annotations

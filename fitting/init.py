@@ -38,6 +38,8 @@ The pipeline, all on voxel grids:
    and the decimation is retried with a slightly different target where needed.  At a few
    hundred faces ``fast_simplification`` can leave non-manifold edges that no retry avoids; then
    a careful quadric decimator with the link condition finishes from the smallest valid result.
+   Edge flips then break up the fans that collapses leave in flat regions (valence above 8,
+   away from feature lines; :mod:`fitting.flips`).
 6. **Refinement** (``refine`` iterations, default 3): robust (Cauchy-weighted) point-to-plane
    least squares of the vertex positions against (up to 50,000 of) the points, regularised by
    the membrane energy of the displacement, so that the piecewise-linear mesh itself

@@ -22,7 +22,8 @@ to partition.  This module builds an open, manifold, consistently oriented mesh 
 5. **Decimation and refinement** as for closed meshes (:func:`fitting.init._decimate`, which
    keeps the Euler characteristic and the number of boundary loops — ``fast_simplification`` to
    1.5 times the faces, then the careful decimator, which closes each boundary loop with a
-   virtual vertex — and :func:`fitting.init._refine`).
+   virtual vertex — then the valence flips of :mod:`fitting.flips`, and
+   :func:`fitting.init._refine`).
 
 The result's boundary is a polyline near the data's boundary; the limit surface of
 :class:`loopdiff.LoopSurface` ends at the cubic B-spline of that polyline.

@@ -77,7 +77,7 @@ def _uv_sphere(n: int) -> tuple[np.ndarray, np.ndarray, int, int]:
         np.stack([np.sin(t) * np.cos(phi), np.sin(t) * np.sin(phi), np.full(n, np.cos(t))], 1)
         for t in theta
     ]
-    verts = np.concatenate(rings + [np.array([[0, 0, 1.0], [0, 0, -1.0]])])
+    verts = np.concatenate([*rings, np.array([[0, 0, 1.0], [0, 0, -1.0]])])
     north, south = len(verts) - 2, len(verts) - 1
     tris = [(north, j, (j + 1) % n) for j in range(n)]
     for k in range(len(theta) - 1):
@@ -124,7 +124,7 @@ def test_no_flip_duplicates_an_edge_or_drops_a_vertex_below_three_edges():
     verts = verts + 0.01 * rng.standard_normal(verts.shape) * np.array([1, 1, 0])
     out = equalize_valence(verts, tris)
     e = np.sort(np.concatenate([out[:, [0, 1]], out[:, [1, 2]], out[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    counts = np.unique(e, axis=0, return_counts=True)[1]
     assert counts.max() <= 2
     assert _valence(out, len(verts)).min() >= 2  # outer-ring vertices keep their two edges
     interior = np.setdiff1d(np.arange(len(verts)), np.unique(list(_boundary_edges(out))))

@@ -356,17 +356,23 @@ def test_one_part_does_not_warn_about_coverage():
         initial_mesh(pts, 1000)
 
 
+def _mesh_samples(name: str, count: int) -> np.ndarray:
+    """``count`` points sampled (seed 0) on ``../shared/data/meshes/<name>.obj``; skips the test
+    where the data is absent."""
+    path = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / f"{name}.obj"
+    if not path.exists():
+        pytest.skip(f"{path} not found (see ../shared/data)")
+    mesh = trimesh.load(path, process=False, force="mesh")
+    return np.asarray(trimesh.sample.sample_surface(mesh, count, seed=0)[0])
+
+
 def test_open_shell_of_many_parts_is_not_meshed_as_a_pocket():
     # Sutherland's beetle: 33 open parts (a car body with open windows and floor).  At some
     # radius the parts enclose a 14-voxel pocket between them, which used to be taken for the
     # inside of the shape: 88 s of refinement passes for a small closed surface within three
     # voxels of 0 % of the points.  Such pockets are not a cavity; the data encloses no volume.
     # By default it is meshed as what it is, open sheets (one side of the shell of each part).
-    path = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "beetle.obj"
-    if not path.exists():
-        pytest.skip(f"{path} not found (see ../shared/data)")
-    mesh = trimesh.load(path, process=False, force="mesh")
-    pts = np.asarray(trimesh.sample.sample_surface(mesh, 100_000, seed=0)[0])
+    pts = _mesh_samples("beetle", 100_000)
     with pytest.raises(ValueError, match="enclose no volume"):
         initial_mesh(pts, 2000, surface="closed")
     with pytest.warns(RuntimeWarning, match="open surface"):
@@ -375,3 +381,21 @@ def test_open_shell_of_many_parts_is_not_meshed_as_a_pocket():
     _, dist, _ = trimesh.proximity.closest_point(trimesh.Trimesh(v, f, process=False), pts[::20])
     diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
     assert np.mean(dist < 0.01 * diag) > 0.95
+
+
+def test_flat_data_gets_no_fans_and_foot_points_converge():
+    # Jacobson's alligator is a flat outline (z = 0): every quadric collapse inside it costs
+    # nothing, and the decimation left fans of up to 66 faces around a vertex.  At such a vertex
+    # Loop's parametrization is so uneven that foot-point iterations crawl: 9 % of 30,000 points
+    # were unconverged after 16 rounds.  With the valence flips (fitting.flips) both are gone.
+    import torch
+
+    from fitting import foot_points
+
+    pts = _mesh_samples("alligator", 30_000)
+    with pytest.warns(RuntimeWarning, match="open surface"):
+        v, f = initial_mesh(pts, 2000)
+    assert np.bincount(f.ravel()).max() <= 12
+    surf = loopdiff.LoopSurface(f, num_vertices=len(v))
+    foot = foot_points(surf, torch.from_numpy(v), torch.from_numpy(pts), tolerance=1e-7)
+    assert float(foot.converged.double().mean()) > 0.99
