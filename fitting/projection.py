@@ -317,23 +317,17 @@ class _State:
             self.second[need] = True
 
     def _newton_step(self, sel, dtype):
-        """``(P, 2)`` damped Newton step on ``½|x − p|²``: Hessian ``JᵀJ + Σ (r·n) n·x_ij``, or
+        """``(P, 2)`` damped Newton step on ``½|x − p|²``: Hessian ``JᵀJ + Σ r·x_ij``, or
         ``JᵀJ`` where that is not positive definite (a point beyond a centre of curvature).
 
-        Only the residual's normal part ``(r·n) n`` enters the curvature term.  At a foot point
-        the residual is normal, so this is the exact Hessian there (quadratic convergence is
-        kept); away from it the tangential part ``r_t·x_ij`` measures how nonlinear the
-        *parametrization* is, not the surface's curvature, and shortened the steps of points
-        still sliding within a flat region (alligator at 2,000 faces: 90.9 % of 30,000 points
-        converged in 16 rounds instead of 89.4 %)."""
+        (Keeping only the residual's normal part in the curvature term, exact at the foot point,
+        converged 90.9 % instead of 89.4 % of 30,000 points in 16 rounds on a mesh with fans of
+        valence 66, but a cold start of the bunny scan's 362k points took 17 s instead of 4.5 s.)"""
         assert self.hessian is not None
         res, ju, jv = self.residual[sel], self.du[sel], self.dv[sel]
         duu, duv, dvv = (h[sel] for h in self.hessian)
         a, b, c = (ju * ju).sum(1), (ju * jv).sum(1), (jv * jv).sum(1)
-        n = torch.linalg.cross(ju, jv)
-        n = n / torch.clamp(n.norm(dim=1, keepdim=True), min=torch.finfo(dtype).tiny)
-        rn = (res * n).sum(1, keepdim=True) * n  # the residual's normal part
-        ha, hb, hc = a + (rn * duu).sum(1), b + (rn * duv).sum(1), c + (rn * dvv).sum(1)
+        ha, hb, hc = a + (res * duu).sum(1), b + (res * duv).sum(1), c + (res * dvv).sum(1)
         definite = (ha > 0) & (ha * hc - hb * hb > 1e-3 * (a * c - b * b))
         a = torch.where(definite, ha, a)
         b = torch.where(definite, hb, b)
