@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 import resource
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -38,6 +39,7 @@ from pathlib import Path
 import numpy as np
 from _cases import machine, main_or_child, peak_rss_mb, run_case
 
+from fitting.lm import CACHE_ENV
 from loopdiff.io import save_json
 
 HERE = Path(__file__).resolve().parent
@@ -274,6 +276,11 @@ def main() -> None:
 
     quick = args.quick
     RESULTS.mkdir(exist_ok=True)
+    # One empty compilation cache for this run, inherited by every case: each protocol fit (a
+    # face count of its own) compiles its solve as a first run on a machine does; the methods'
+    # Gauss-Newton runs, on the 2,000-face protocol's shapes, load it as every later run does.
+    cache = tempfile.mkdtemp(prefix="loopdiff-jax-")
+    os.environ[CACHE_ENV] = cache
     pts, diag, name = _scan(quick)
     print(f"data: {name}, {len(pts)} points, reference diagonal {diag:.4f}")
     report: dict = {
@@ -281,6 +288,7 @@ def main() -> None:
         "points": len(pts),
         "reference_diagonal": diag,
         "machine": machine(),
+        "compilation_cache": "empty at the start of the run, shared by its cases",
     }
 
     # 1. the acceptance protocol
@@ -389,6 +397,7 @@ def main() -> None:
 
     out = RESULTS / ("fit_points_quick.json" if quick else "fit_points.json")
     save_json(report, out)  # atomic
+    shutil.rmtree(cache, ignore_errors=True)
     print(f"\nwrote {out}")
 
 

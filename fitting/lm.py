@@ -14,14 +14,23 @@ cache instead of recompiling.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .objective import LinearTerms
 
-__all__ = ["LMResult", "load_solver", "pack_terms", "solve_lm"]
+__all__ = [
+    "CACHE_ENV",
+    "LMResult",
+    "compilation_cache_dir",
+    "load_solver",
+    "pack_terms",
+    "solve_lm",
+]
 
 
 @dataclass
@@ -34,10 +43,45 @@ class LMResult:
     loss: float
 
 
+#: Environment variable naming the directory of JAX's persistent compilation cache; empty or
+#: ``off`` disables it.  Default: ``$XDG_CACHE_HOME/loopdiff/jax`` (``~/.cache/loopdiff/jax``).
+CACHE_ENV = "LOOPDIFF_JAX_CACHE"
+
+
+def compilation_cache_dir() -> Path | None:
+    """Where compiled solves are kept between processes (:data:`CACHE_ENV`), or None."""
+    value = os.environ.get(CACHE_ENV)
+    if value is not None:
+        return None if value.strip().lower() in ("", "off") else Path(value)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "loopdiff" / "jax"
+
+
+def _enable_compilation_cache(jax: Any) -> None:
+    """Keep compiled solves on disk, unless the user configured JAX's cache already.
+
+    Compiling the Gauss–Newton solve takes 2–3 s of a fit's first outer iteration (bunny scan,
+    2,000 faces: ~2.6 s of a ~15 s fit); shapes are padded (:func:`pack_terms`) so that the same
+    data and face count compile to the same programs, which later processes then load.  A
+    directory that cannot be created leaves the cache off."""
+    if jax.config.jax_compilation_cache_dir:
+        return
+    path = compilation_cache_dir()
+    if path is None:
+        return
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 def _jax() -> tuple[Any, Any, Any, Any]:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    _enable_compilation_cache(jax)
     import jax.numpy as jnp
     import lineax as lx
     import optimistix as optx

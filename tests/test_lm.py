@@ -80,3 +80,44 @@ def test_block_jacobi_whitens_the_diagonal_blocks_of_the_normal_matrix():
     root, inverse = _block_jacobi(terms, len(v))
     assert np.allclose(root @ root, blocks, rtol=1e-10, atol=1e-12 * np.abs(blocks).max())
     assert np.allclose(root @ inverse, np.eye(3), atol=1e-8)
+
+
+def test_compilation_cache_directory_follows_the_environment(monkeypatch, tmp_path):
+    from fitting.lm import CACHE_ENV, compilation_cache_dir
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "jax"))
+    assert compilation_cache_dir() == tmp_path / "jax"
+    for off in ("", "off", "OFF "):
+        monkeypatch.setenv(CACHE_ENV, off)
+        assert compilation_cache_dir() is None
+    monkeypatch.delenv(CACHE_ENV)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert compilation_cache_dir() == tmp_path / "xdg" / "loopdiff" / "jax"
+
+
+@pytest.mark.parametrize("setting", ["dir", "off"])
+def test_load_solver_turns_the_persistent_cache_on_or_off(tmp_path, setting):
+    # JAX's configuration is global to a process, so each case runs in a fresh interpreter.
+    import os
+    import subprocess
+    import sys
+
+    from fitting.lm import CACHE_ENV
+
+    cache = tmp_path / "cache"
+    env = {**os.environ, CACHE_ENV: str(cache) if setting == "dir" else "off"}
+    code = (
+        "import jax, fitting.lm as lm; lm.load_solver(); "
+        "print(jax.config.jax_compilation_cache_dir)"
+    )
+    out = (
+        subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        )
+        .stdout.strip()
+        .splitlines()[-1]
+    )
+    if setting == "dir":
+        assert out == str(cache) and cache.is_dir()
+    else:
+        assert out == "None" and not cache.exists()
