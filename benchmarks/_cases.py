@@ -15,6 +15,10 @@ import resource
 import subprocess
 import sys
 from collections.abc import Callable
+from pathlib import Path
+
+#: Where the benchmarks write their JSON and pictures.
+RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def run_case(script: str, flag: str, spec: dict, label: str) -> object:
@@ -46,6 +50,16 @@ def main_or_child(
         print(json.dumps(case(json.loads(args.child))))
         return None
     return args
+
+
+def save_report(report: dict, script: str, quick: bool) -> Path:
+    """Write ``report`` atomically to ``results/<script's name>.json`` (``..._quick.json`` for
+    ``--quick``, so that a quick run keeps the full results) and return the path."""
+    from loopdiff.io import save_json
+
+    out = RESULTS / f"{Path(script).stem}{'_quick' if quick else ''}.json"
+    save_json(report, out)  # atomic; makes the folder
+    return out
 
 
 def machine() -> dict[str, object]:

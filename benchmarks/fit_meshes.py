@@ -28,12 +28,17 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _cases import limit_mesh, machine, main_or_child, relative_rms, reverse_distances, run_case
-
-from loopdiff.io import save_json
+from _cases import (
+    limit_mesh,
+    machine,
+    main_or_child,
+    relative_rms,
+    reverse_distances,
+    run_case,
+    save_report,
+)
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
 MESHES = HERE.parents[1] / "shared" / "data" / "meshes"
 NAMES = ("spot", "fandisk", "teapot", "suzanne", "stanford-bunny", "beetle", "alligator")
 FACES = (500, 2000)
@@ -165,9 +170,7 @@ def main() -> None:
                 r = rows[key] = run_case(__file__, "--child", spec, str(spec))
                 _print_row(label, n, r)
         report["meshes"][name] = rows
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / ("fit_meshes_quick.json" if args.quick else "fit_meshes.json")
-    save_json(report, out)
+    out = save_report(report, __file__, args.quick)
     print(f"\nwrote {out}")
 
 

@@ -37,13 +37,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _cases import machine, main_or_child, peak_rss_mb, run_case
+from _cases import RESULTS, machine, main_or_child, peak_rss_mb, run_case, save_report
 
 from fitting.lm import CACHE_ENV
-from loopdiff.io import save_json
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
 DATA = HERE.parents[1] / "shared" / "data"
 CONF = DATA / "bunny-scans" / "bun.conf"
 REFERENCE = DATA / "meshes" / "stanford-bunny.obj"
@@ -395,8 +393,7 @@ def main() -> None:
         f"peak {fp['peak_mb']:.0f} MB"
     )
 
-    out = RESULTS / ("fit_points_quick.json" if quick else "fit_points.json")
-    save_json(report, out)  # atomic
+    out = save_report(report, __file__, quick)
     shutil.rmtree(cache, ignore_errors=True)
     print(f"\nwrote {out}")
 

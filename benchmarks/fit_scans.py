@@ -32,13 +32,11 @@ from _cases import (
     relative_rms,
     reverse_distances,
     run_case,
+    save_report,
 )
 from scipy.spatial import cKDTree
 
-from loopdiff.io import save_json
-
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
 SCANS = HERE.parents[1] / "shared" / "data" / "bunny-scans"
 FACES = (500, 2000)
 #: Cells of the range grid with an edge longer than this many median grid spacings stay open.
@@ -180,9 +178,7 @@ def main() -> None:
                 f"{r['decimation_reverse_rms']:9.3e} / {r['fit_reverse_rms']:9.3e}"
             )
         report["scans"][scan] = rows
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / ("fit_scans_quick.json" if args.quick else "fit_scans.json")
-    save_json(report, out)
+    out = save_report(report, __file__, args.quick)
     print(f"\nwrote {out}")
 
 
