@@ -24,10 +24,12 @@ The pipeline, all on voxel grids:
 3. **Surface**: marching cubes (Lewiner) of a lightly smoothed field whose zero set is the middle
    of the band of the points where it separates inside from outside, the inside/outside
    interface across holes and gaps, and the morphological closing of the points (radius
-   ``r_s``) in thin parts; the largest component is kept.  Where sparse data at the rims of
-   holes makes the voxel topology fragile (a tunnel under a strip of data between two holes),
-   the Euler characteristic differs from the coarse closing's; the surface is then rebuilt on a
-   shifted grid and with a wider band, and the first that agrees is kept.
+   ``r_s``) in thin parts; every component with at least 1 % of the largest one's area is kept
+   (separate objects and parts; smaller ones are the closings of outlier clusters).  Where
+   sparse data at the rims of holes makes the voxel topology fragile (a tunnel under a strip
+   of data between two holes), the Euler characteristic of the largest component differs from
+   the coarse closing's; the surface is then rebuilt on a shifted grid and with a wider band,
+   and the first that agrees is kept.
 4. **Onto the data**: every vertex with scan points nearby is projected onto the PCA plane of its
    24 nearest points (iteratively reweighted against outliers), which removes the grid's bias
    and steps and flattens the bumps that outliers close to the surface leave.
@@ -104,6 +106,11 @@ _MAX_VOXELS = 3e7
 #: (outliers and bridged holes leave a few percent out: 5 % uniform outliers around a sphere
 #: leave 3 %, the bunny scan 0 %; Sutherland's beetle, 33 separate parts, leaves most out).
 _MIN_COVERAGE = 0.9
+#: Closed components of the voxel surface smaller than this fraction of the largest one's area
+#: are dropped: the closings of outlier clusters are blobs of a few voxels (~0.05 % of the
+#: bunny's area at the default resolution), while separate parts of real data (a second object
+#: in the scan, Suzanne's eyes: 4 % of the head) are far larger.
+_MIN_PART_AREA = 0.01
 
 
 # ------------------------------------------------------------------------------------- checks
@@ -356,7 +363,7 @@ def _solid_surface(
         raise _NoVolumeError(_NO_VOLUME)
     verts, tris, _, _ = marching_cubes(field, 0.0, spacing=(h, h, h), allow_degenerate=False)
     verts = verts + grid.origin + 0.5 * h
-    return _largest_component(verts, tris.astype(np.int64))
+    return _major_components(verts, tris.astype(np.int64), _MIN_PART_AREA)
 
 
 # ------------------------------------------------------------------------------ mesh helpers
@@ -365,14 +372,39 @@ def _compact(verts: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return verts[used], inverse.reshape(tris.shape).astype(np.int64)
 
 
-def _largest_component(verts: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    nv = len(verts)
+def _face_components(nv: int, tris: np.ndarray) -> np.ndarray:
+    """``(F,)`` connected-component label of every face (components joined by vertices)."""
     edges = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]]])
     graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(nv, nv))
     _, comp = connected_components(graph, directed=False)
-    face_comp = comp[tris[:, 0]]
+    return comp[tris[:, 0]]
+
+
+def _largest_component(verts: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    face_comp = _face_components(len(verts), tris)
     keep = face_comp == np.argmax(np.bincount(face_comp))
     return _compact(verts, tris[keep])
+
+
+def _major_components(
+    verts: np.ndarray, tris: np.ndarray, least: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The components whose area is at least ``least`` times the largest one's."""
+    face_comp = _face_components(len(verts), tris)
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    area = np.bincount(face_comp, 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1))
+    return _compact(verts, tris[(area >= least * area.max())[face_comp]])
+
+
+def _orient_outward(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """``tris`` with every closed component that encloses a negative volume flipped."""
+    face_comp = _face_components(len(verts), tris)
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    volume = np.bincount(face_comp, np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0)
+    flip = (volume < 0)[face_comp]
+    out = tris.copy()
+    out[flip] = out[flip][:, ::-1]
+    return out
 
 
 def _coverage(
@@ -811,7 +843,8 @@ def initial_mesh(
 
     Meant as the initial control mesh of a Loop-surface fit.  Works from the points alone (no
     normals) and tolerates holes in the data (they are bridged by a smooth cap), noise,
-    misregistered overlaps and outliers.  The mesh is the largest closed surface found, with the
+    misregistered overlaps and outliers.  The mesh is closed, one component per separate part of
+    the data (parts with less than 1 % of the largest one's area are dropped), with the
     genus of the data as far as the voxel resolution resolves it; every vertex has valence >= 3,
     so :class:`loopdiff.LoopSurface` accepts it.  The module docstring describes the method.
     Points that enclose no volume even with holes bridged (a single range scan, a terrain, a
@@ -910,11 +943,13 @@ def initial_mesh(
         for grow, shift in _TOPOLOGY_RETRIES:
             rs = grow * max(1.5 * h, 2.5 * spacing)
             v, t = _solid_surface(pts, tree, lo - shift * h, hi, h, rs, seeds)
-            if seeds.euler is None or _euler(t) == seeds.euler:
+            # The coarse closing's Euler characteristic is that of its largest component.
+            if seeds.euler is None or _euler(_largest_component(v, t)[1]) == seeds.euler:
                 return v, t, rs
             results.append((v, t, rs))
         warnings.warn(
-            f"the mesh has Euler characteristic {_euler(results[0][1])}, the closing of the points "
+            f"the mesh has Euler characteristic {_euler(_largest_component(*results[0][:2])[1])}"
+            ", the closing of the points "
             f"at the hole-bridging radius {seeds.radius:g} has {seeds.euler}: a handle smaller "
             "than that radius, or a tunnel through sparsely sampled data (a finer or coarser "
             "resolution=, or closing=, may change it)",
@@ -970,8 +1005,7 @@ def initial_mesh(
     verts, tris = _decimate(verts, tris, target, euler)
     tris = equalize_valence(verts, tris)
     verts = _refine_on_sample(verts, tris, pts, refine, rng)
-    if _signed_volume(verts, tris) < 0:
-        tris = tris[:, ::-1].copy()
+    tris = _orient_outward(verts, tris)
     return _finish(verts, tris, pts, h, rng, closed=True)
 
 
@@ -988,10 +1022,14 @@ def _finish(
     MeshTopology.from_faces(tris, len(verts), allow_boundary=not closed)
     covered = _coverage(verts, tris, pts, 3.0 * h, rng)
     if covered < _MIN_COVERAGE:
-        what = "the largest closed surface found" if closed else "one side of the largest sheet"
+        what = (
+            "closed surfaces of the parts with at least 1% of the largest one's area"
+            if closed
+            else "one side of the largest sheet"
+        )
         warnings.warn(
             f"the initial mesh ({what}) is within {3.0 * h:g} (3 voxels) of only {covered:.0%} "
-            "of the points: the data has separate parts (only the largest is meshed) or open "
+            "of the points: the data has small separate parts (not meshed) or open "
             "sheets, and a fit from this mesh leaves the rest unexplained (fit the parts "
             "separately, or pass your own control mesh as init)",
             RuntimeWarning,

@@ -53,8 +53,9 @@ def euler_characteristic(faces: np.ndarray) -> int:
     return int(np.unique(faces).size - len(edges) + len(faces))
 
 
-def check_closed_mesh(v: np.ndarray, f: np.ndarray, euler: int) -> None:
-    """Closed, manifold, oriented, valence >= 3, outward, no unused vertex, given genus."""
+def check_closed_mesh(v: np.ndarray, f: np.ndarray, euler: int, components: int = 1) -> None:
+    """Closed, manifold, oriented, valence >= 3, every component outward, no unused vertex,
+    given Euler characteristic and number of components."""
     assert v.dtype == np.float64 and v.ndim == 2 and v.shape[1] == 3
     assert f.dtype == np.int64 and f.ndim == 2 and f.shape[1] == 3
     assert np.isfinite(v).all()
@@ -65,8 +66,10 @@ def check_closed_mesh(v: np.ndarray, f: np.ndarray, euler: int) -> None:
     assert euler_characteristic(f) == euler
     mesh = trimesh.Trimesh(v, f, process=False)
     assert mesh.is_watertight and mesh.is_winding_consistent
-    assert mesh.volume > 0, "faces must be counter-clockwise seen from outside"
-    assert len(trimesh.graph.connected_components(mesh.face_adjacency, min_len=1)) == 1
+    parts = mesh.split(only_watertight=False)
+    assert len(parts) == components
+    for part in parts:
+        assert part.volume > 0, "faces must be counter-clockwise seen from outside"
 
 
 # --------------------------------------------------------------------------- synthetic shapes
@@ -336,15 +339,60 @@ def test_bunny_scan_coarse_mesh_stays_manifold(bunny_points):
     assert abs(len(f) - 300) <= 15
 
 
-def test_separate_parts_warn_that_only_the_largest_is_meshed():
-    # Two spheres far apart, the smaller with 40 % of the points: one closed surface is built
-    # (the larger), and the warning says how much of the data it leaves out.
-    rng = np.random.default_rng(9)
+def _two_spheres(rng: np.random.Generator, small_radius: float, small_points: int):
+    """A unit sphere at the origin and a smaller one centred at (3, 0, 0): points, distance."""
     big = sphere_points(12_000, rng)
-    small = 0.6 * sphere_points(8_000, rng) + [3.0, 0.0, 0.0]
-    with pytest.warns(RuntimeWarning, match=r"within .* of only (5\d|6\d)% of the points"):
-        v, f = initial_mesh(np.concatenate([big, small]), 1000)
+    small = small_radius * sphere_points(small_points, rng) + [3.0, 0.0, 0.0]
+
+    def distance(x: np.ndarray) -> np.ndarray:
+        to_big = np.abs(np.linalg.norm(x, axis=1) - 1.0)
+        to_small = np.abs(np.linalg.norm(x - [3.0, 0.0, 0.0], axis=1) - small_radius)
+        return np.minimum(to_big, to_small)
+
+    return np.concatenate([big, small]), distance
+
+
+def test_separate_parts_each_get_a_closed_component():
+    # Two spheres far apart, the smaller (radius 0.6, 36 % of the larger's area) with 40 % of
+    # the points: both are meshed, each closed and outward, the faces shared by area.
+    import warnings
+
+    pts, distance = _two_spheres(np.random.default_rng(9), 0.6, 8_000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # in particular no coverage warning
+        v, f = initial_mesh(pts, 1000)
+    check_closed_mesh(v, f, euler=4, components=2)
+    on_small = v[f[:, 0], 0] > 1.5
+    assert 0.15 < on_small.mean() < 0.4  # area share 0.36 / 1.36 = 0.26
+    assert distance(v).max() < 0.02 * 2.0
+
+
+def test_separate_parts_are_fitted_together():
+    import fitting
+
+    pts, distance = _two_spheres(np.random.default_rng(11), 0.6, 8_000)
+    res = fitting.fit_points(pts, faces=1000, iterations=4)
+    limit = res.surface.tessellation(2)
+    import torch
+
+    x = res.surface(
+        torch.from_numpy(res.vertices), torch.from_numpy(limit.face), torch.from_numpy(limit.uv)
+    ).numpy()
+    diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    # Every part of the limit surface lies on one of the spheres, and the data-to-surface RMS
+    # is small: the small sphere is not left unexplained.
+    assert np.sqrt(np.mean(distance(x) ** 2)) < 5e-4 * diag
+    assert res.metrics["rms"] < 5e-4
+
+
+def test_a_tiny_separate_part_is_dropped_with_a_warning():
+    # A part with under 1 % of the largest one's area (radius 0.07: 0.5 %) is not meshed, and
+    # the warning says how much of the data that leaves out (6,000 of 18,000 points).
+    pts, _ = _two_spheres(np.random.default_rng(12), 0.07, 6_000)
+    with pytest.warns(RuntimeWarning, match=r"within .* of only 6\d% of the points.*small"):
+        v, f = initial_mesh(pts, 1000)
     check_closed_mesh(v, f, euler=2)
+    assert v[:, 0].max() < 2.0  # nothing near the tiny sphere at x = 3
 
 
 def test_one_part_does_not_warn_about_coverage():
