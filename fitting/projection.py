@@ -2,8 +2,11 @@
 
 Seeds come from a dense limit tessellation (a KD-tree over its sample points) and, when given,
 from the previous foot points (a fit moves the surface a little per step, so last step's foot
-point is usually the best seed).  Each seed is refined by damped Gauss–Newton on ``(u, v)`` using
-the exact derivatives of the limit surface::
+point is usually the best seed).  Where two sheets of the surface are close (a concave crease,
+a thin part) the nearest seed may lie on the farther one; a point whose nearest seeds include
+one on such a rival face is refined from both, and the closer result is kept.  Each seed is
+refined by damped Gauss–Newton on ``(u, v)`` using the exact derivatives of the limit
+surface::
 
     minimise ½ |x(f, u, v) − p|²,    step  δ = −(JᵀJ + μ I)⁻¹ Jᵀ r,   J = [x_u  x_v],  r = x − p
 
@@ -81,7 +84,9 @@ def foot_points(
         vertices: ``(V, 3)`` control points (no gradient is taken).
         points: ``(N, 3)`` data points, same dtype and device as ``vertices``.
         previous: foot points of a nearby surface (warm start); the better of it and the
-            tessellation seed is refined.
+            tessellation seed is refined.  Rival seeds on another sheet (module docstring) are
+            tried only where the tessellation seed was the better one: a warm start keeps the
+            sheet its previous foot points chose.
         seed_level: tessellation level of the KD-tree seeds (``4**level`` samples per face).
         iterations: Gauss–Newton iterations at most.
         tolerance: stop a point when its step is below ``tolerance`` in parameter units.
@@ -97,7 +102,9 @@ def foot_points(
     with torch.no_grad():
         samples, seed_face, seed_uv = _seed_samples(surf, x, seed_level, chunk)
         tree = cKDTree(samples.cpu().numpy())
-        dist, idx = tree.query(pts.cpu().numpy(), workers=-1)
+        dist_k, idx_k = tree.query(pts.cpu().numpy(), k=_RIVAL_SEEDS, workers=-1)
+        dist_k, idx_k = dist_k.reshape(len(pts), -1), idx_k.reshape(len(pts), -1)
+        dist, idx = dist_k[:, 0], idx_k[:, 0]
         face = torch.from_numpy(seed_face[idx]).to(x.device)
         uv = torch.from_numpy(seed_uv[idx]).to(x.device, x.dtype)
         if previous is None:
@@ -116,17 +123,37 @@ def foot_points(
                 )
                 pos[seeded], du[seeded], dv[seeded] = p_s, du_s, dv_s
             state = _State.from_evaluation(face, uv, pos - pts, du, dv)
-        for it in range(iterations):
-            active = torch.nonzero(~state.converged).squeeze(1)
-            if active.numel() == 0:
-                break
-            # Points still moving after a few rounds, or the last few per cent of them, take
-            # Newton steps (exact second derivatives): Gauss–Newton converges only linearly
-            # where the distance is not small against the curvature radius, and such points
-            # took half of a warm start's rounds on the bunny scan.
-            newton = it >= _NEWTON_AFTER or active.numel() <= _NEWTON_FRACTION * len(state.face)
-            for start in range(0, active.numel(), chunk):
-                state.step(surf, x, pts, active[start : start + chunk], tolerance, newton)
+        # Near creases and thin parts the distance has several local minima, and the nearest
+        # seed may lie on the wrong sheet: a point with one of its nearest seeds on a rival
+        # face (another sheet, :func:`_rival_seeds`) is refined from there too, in the same
+        # rounds (as extra rows of the state), and the closer result is kept.
+        rival = _rival_seeds(surf, x, face.cpu().numpy(), seed_face[idx_k])
+        if previous is not None:
+            # A warm start keeps the sheet of the previous foot points (chosen, in a fit, when
+            # it started cold): rivals only where the tessellation seed beat them.  Rivals
+            # start cold and need ~5 rounds where warm points need 1–2, so checking all of
+            # them doubled a warm start (bunny scan, 30k points: 0.35 → 0.65 s).
+            rival[better.cpu().numpy()] = -1
+        chosen = torch.from_numpy(np.flatnonzero(rival >= 0)).to(x.device)
+        n = len(pts)
+        if chosen.numel():
+            r_idx = idx_k[chosen.cpu().numpy(), rival[chosen.cpu().numpy()]]
+            other = _State.start(
+                surf,
+                x,
+                pts[chosen],
+                torch.from_numpy(seed_face[r_idx]).to(x.device),
+                torch.from_numpy(seed_uv[r_idx]).to(x.device, x.dtype),
+                chunk,
+            )
+            state = _State.concat(state, other)
+            pts = torch.cat([pts, pts[chosen]])
+        _refine(state, surf, x, pts, iterations, tolerance, chunk)
+        if chosen.numel():
+            main_sq = (state.residual[chosen] ** 2).sum(1)
+            rival_sq = (state.residual[n:] ** 2).sum(1)
+            state = state.keep_closer(n, chosen, rival_sq < main_sq)
+            pts = pts[:n]
         face, uv, converged = state.face, state.uv, state.converged
         position, normal = _evaluate_chunked(surf, x, face, uv, chunk, ("position", "normal"))
         return FootPoints(
@@ -137,6 +164,54 @@ def foot_points(
             distance=(position - pts).norm(dim=1),
             converged=converged,
         )
+
+
+def _refine(
+    state: _State,
+    surf: LoopSurface,
+    x: torch.Tensor,
+    pts: torch.Tensor,
+    iterations: int,
+    tolerance: float,
+    chunk: int,
+) -> None:
+    """Damped Gauss–Newton (then Newton) rounds on ``state`` until every point converged or
+    ``iterations`` rounds are done."""
+    for it in range(iterations):
+        active = torch.nonzero(~state.converged).squeeze(1)
+        if active.numel() == 0:
+            break
+        # Points still moving after a few rounds, or the last few per cent of them, take
+        # Newton steps (exact second derivatives): Gauss–Newton converges only linearly where
+        # the distance is not small against the curvature radius, and such points took half
+        # of a warm start's rounds on the bunny scan.
+        newton = it >= _NEWTON_AFTER or active.numel() <= _NEWTON_FRACTION * len(state.face)
+        for start in range(0, active.numel(), chunk):
+            state.step(surf, x, pts, active[start : start + chunk], tolerance, newton)
+
+
+#: Nearest seeds searched for a rival start on another part of the surface.
+_RIVAL_SEEDS = 8
+_RIVAL_ANGLE = 30.0
+
+
+def _rival_seeds(
+    surf: LoopSurface, x: torch.Tensor, start_face: np.ndarray, near_faces: np.ndarray
+) -> np.ndarray:
+    """``(N,)`` column of ``near_faces`` ``(N, k)`` (faces of each point's ``k`` nearest seeds,
+    nearest first) holding the first rival of ``start_face``, or -1.  A rival shares no vertex
+    with the start face, or one vertex and a control-face normal more than
+    ``_RIVAL_ANGLE`` apart (another sheet meeting there: a crease, a thin part)."""
+    corners = surf.faces
+    a = corners[start_face][:, None, :, None]  # (N, 1, 3, 1)
+    b = corners[near_faces][:, :, None, :]  # (N, k, 1, 3)
+    shared = (a == b).any(axis=3).sum(axis=2)  # (N, k)
+    tri = x.detach().cpu().numpy()[corners]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    cos = np.einsum("nd,nkd->nk", n[start_face], n[near_faces])
+    apart = (shared == 0) | ((shared == 1) & (cos < np.cos(np.radians(_RIVAL_ANGLE))))
+    return np.where(apart.any(axis=1), apart.argmax(axis=1), -1)
 
 
 def _seed_parameters(surf: LoopSurface, level: int) -> tuple[np.ndarray, np.ndarray]:
@@ -245,6 +320,21 @@ class _State:
             torch.full((n,), -1, dtype=torch.int64, device=uv.device),
             torch.zeros(n, dtype=torch.bool, device=uv.device),
         )
+
+    _ROWS = ("face", "uv", "residual", "du", "dv", "damping", "entered", "converged")
+
+    @classmethod
+    def concat(cls, a: _State, b: _State) -> _State:
+        """The rows of ``a`` then those of ``b`` (second derivatives dropped)."""
+        return cls(*(torch.cat([getattr(a, k), getattr(b, k)]) for k in cls._ROWS))
+
+    def keep_closer(self, n: int, rows: torch.Tensor, take: torch.Tensor) -> _State:
+        """The first ``n`` rows, where ``take`` with rows ``n + i`` put in place of ``rows[i]``
+        (the rival refinements of :func:`foot_points`)."""
+        out = _State(*(getattr(self, k)[:n].clone() for k in self._ROWS))
+        for k in self._ROWS:
+            getattr(out, k)[rows[take]] = getattr(self, k)[n:][take]
+        return out
 
     def step(self, surf, x, pts, sel, tolerance, newton=False):
         """One damped step for points ``sel``; accepted only if the distance decreases.

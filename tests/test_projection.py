@@ -89,3 +89,52 @@ def test_bad_points_are_rejected(scene):
     surf, x, _, _, _ = scene
     with pytest.raises(ValueError, match="points"):
         foot_points(surf, x, torch.zeros((0, 3), dtype=x.dtype))
+
+
+def _l_shape_points(rng: np.random.Generator) -> np.ndarray:
+    """Points on the surface of the union of a 2×1×1 and a 1×1×2 box (an L with a concave
+    edge along x = 0, z = 0.5)."""
+    import trimesh
+
+    a = trimesh.creation.box(extents=[2, 1, 1])
+    b = trimesh.creation.box(extents=[1, 1, 2])
+    b.apply_translation([0.5, 0, 0.5])
+    pa = trimesh.sample.sample_surface(a, 60_000, seed=1)[0]
+    pb = trimesh.sample.sample_surface(b, 60_000, seed=2)[0]
+    return np.concatenate([pa[~b.contains(pa)], pb[~a.contains(pb)]])
+
+
+@pytest.mark.parametrize("rivals", [True, False])
+def test_points_near_a_concave_edge_find_the_closer_sheet(rivals, monkeypatch):
+    # Points in the concave quadrant next to the L's inner edge are close to two sheets (the
+    # top of one box, the side of the other); the nearest tessellation seed is sometimes on
+    # the farther one, whose local minimum the refinement then finds.  Oracle: the nearest
+    # sample of a level-6 tessellation (4,096 per face), an upper bound on the distance.
+    from fitting import projection
+    from fitting.init import initial_mesh
+
+    rng = np.random.default_rng(0)
+    pts = _l_shape_points(rng)
+    n = 4000
+    q = np.stack(
+        [-rng.uniform(0.0, 0.25, n), rng.uniform(-0.4, 0.4, n), 0.5 + rng.uniform(0.0, 0.25, n)],
+        axis=1,
+    )
+    if not rivals:
+        monkeypatch.setattr(projection, "_RIVAL_SEEDS", 1)
+    wrong = 0
+    for faces in (150, 300):
+        v, f = initial_mesh(pts, faces=faces)
+        surf = loopdiff.LoopSurface(f)
+        x = torch.from_numpy(v)
+        grid = surf.tessellation(6)
+        dense = surf(x, torch.from_numpy(grid.face), torch.from_numpy(grid.uv)).numpy()
+        bound, _ = cKDTree(dense).query(q)
+        fp = foot_points(surf, x, torch.from_numpy(q), tolerance=1e-9)
+        wrong += int((fp.distance.numpy() > bound + 1e-6).sum())
+    # Measured: 6 of the 8,000 points with rival seeds (three of them inside the right face, in
+    # a face that wraps around the edge at 150 faces), 15 without: the test tells them apart.
+    if rivals:
+        assert wrong <= 8
+    else:
+        assert wrong >= 12
