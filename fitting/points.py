@@ -146,7 +146,7 @@ def fit_points(
             the initial mesh whose dihedral angle exceeds it becomes an infinitely sharp crease,
             :func:`loopdiff.tag_creases`), or ``(edges (K, 2), sharpness)`` as for
             :class:`loopdiff.LoopSurface`; None (default): a smooth surface.  For CAD-like data
-            (fandisk, 500 faces: RMS 5.6e-4 of the diagonal smooth, 2.0e-4 with 40°, against
+            (fandisk, 500 faces: RMS 4.5e-4 of the diagonal smooth, 1.7e-4 with 40°, against
             3.0e-4 for the decimation).  Not a default: a coarse mesh of a smooth shape has
             large dihedral angles too (Spot, 500 faces, 40°: 5.7e-4 against 4.1e-4 smooth).
             Kept in the checkpoint, so ``resume`` continues with the same creases.
