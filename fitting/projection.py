@@ -4,9 +4,9 @@ Seeds come from a dense limit tessellation (a KD-tree over its sample points) an
 from the previous foot points (a fit moves the surface a little per step, so last step's foot
 point is usually the best seed).  Where two sheets of the surface are close (a concave crease,
 a thin part) the nearest seed may lie on the farther one; a point whose nearest seeds include
-one on such a rival face is refined from both, and the closer result is kept.  Each seed is
-refined by damped Gauss–Newton on ``(u, v)`` using the exact derivatives of the limit
-surface::
+one on such a rival face is refined from both, and the closer result is kept (cold starts
+only).  Each seed is refined by damped Gauss–Newton on ``(u, v)`` using the exact derivatives
+of the limit surface::
 
     minimise ½ |x(f, u, v) − p|²,    step  δ = −(JᵀJ + μ I)⁻¹ Jᵀ r,   J = [x_u  x_v],  r = x − p
 
@@ -85,8 +85,8 @@ def foot_points(
         points: ``(N, 3)`` data points, same dtype and device as ``vertices``.
         previous: foot points of a nearby surface (warm start); the better of it and the
             tessellation seed is refined.  Rival seeds on another sheet (module docstring) are
-            tried only where the tessellation seed was the better one: a warm start keeps the
-            sheet its previous foot points chose.
+            tried in cold starts only: a warm start keeps the sheets its previous foot points
+            chose.
         seed_level: tessellation level of the KD-tree seeds (``4**level`` samples per face).
         iterations: Gauss–Newton iterations at most.
         tolerance: stop a point when its step is below ``tolerance`` in parameter units.
@@ -129,11 +129,13 @@ def foot_points(
         # rounds (as extra rows of the state), and the closer result is kept.
         rival = _rival_seeds(surf, x, face.cpu().numpy(), seed_face[idx_k])
         if previous is not None:
-            # A warm start keeps the sheet of the previous foot points (chosen, in a fit, when
-            # it started cold): rivals only where the tessellation seed beat them.  Rivals
-            # start cold and need ~5 rounds where warm points need 1–2, so checking all of
-            # them doubled a warm start (bunny scan, 30k points: 0.35 → 0.65 s).
-            rival[better.cpu().numpy()] = -1
+            # A warm start keeps the sheets of the previous foot points (chosen, in a fit, when
+            # it started cold).  Rivals in warm starts too (where the tessellation seed beat
+            # the previous foot point) lowered fandisk's fit further (500 faces, 4.47e-4 →
+            # 4.17e-4 after 8 iterations) but stalled fits of open, folded sheets: the bunny's
+            # ear_back scan, 2,000 faces, stopped after 7 iterations at 1.22e-3 instead of
+            # 9.1e-4, points switching sheets between iterations.
+            rival[:] = -1
         chosen = torch.from_numpy(np.flatnonzero(rival >= 0)).to(x.device)
         n = len(pts)
         if chosen.numel():
