@@ -326,14 +326,20 @@ class _State:
     _ROWS = ("face", "uv", "residual", "du", "dv", "damping", "entered", "converged")
 
     @classmethod
+    def _of(cls, rows: list[torch.Tensor]) -> _State:
+        """A state from its per-point tensors in ``_ROWS`` order (no second derivatives)."""
+        face, uv, residual, du, dv, damping, entered, converged = rows
+        return cls(face, uv, residual, du, dv, damping, entered, converged)
+
+    @classmethod
     def concat(cls, a: _State, b: _State) -> _State:
         """The rows of ``a`` then those of ``b`` (second derivatives dropped)."""
-        return cls(*(torch.cat([getattr(a, k), getattr(b, k)]) for k in cls._ROWS))
+        return cls._of([torch.cat([getattr(a, k), getattr(b, k)]) for k in cls._ROWS])
 
     def keep_closer(self, n: int, rows: torch.Tensor, take: torch.Tensor) -> _State:
         """The first ``n`` rows, where ``take`` with rows ``n + i`` put in place of ``rows[i]``
         (the rival refinements of :func:`foot_points`)."""
-        out = _State(*(getattr(self, k)[:n].clone() for k in self._ROWS))
+        out = self._of([getattr(self, k)[:n].clone() for k in self._ROWS])
         for k in self._ROWS:
             getattr(out, k)[rows[take]] = getattr(self, k)[n:][take]
         return out
