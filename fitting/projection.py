@@ -102,7 +102,9 @@ def foot_points(
     with torch.no_grad():
         samples, seed_face, seed_uv = _seed_samples(surf, x, seed_level, chunk)
         tree = cKDTree(samples.cpu().numpy())
-        dist_k, idx_k = tree.query(pts.cpu().numpy(), k=_RIVAL_SEEDS, workers=-1)
+        # Cold starts look for rival seeds among the nearest few (below); warm ones need one.
+        k = _RIVAL_SEEDS if previous is None else 1
+        dist_k, idx_k = tree.query(pts.cpu().numpy(), k=k, workers=-1)
         dist_k, idx_k = dist_k.reshape(len(pts), -1), idx_k.reshape(len(pts), -1)
         dist, idx = dist_k[:, 0], idx_k[:, 0]
         face = torch.from_numpy(seed_face[idx]).to(x.device)
@@ -126,20 +128,21 @@ def foot_points(
         # Near creases and thin parts the distance has several local minima, and the nearest
         # seed may lie on the wrong sheet: a point with one of its nearest seeds on a rival
         # face (another sheet, :func:`_rival_seeds`) is refined from there too, in the same
-        # rounds (as extra rows of the state), and the closer result is kept.
-        rival = _rival_seeds(surf, x, face.cpu().numpy(), seed_face[idx_k])
-        if previous is not None:
-            # A warm start keeps the sheets of the previous foot points (chosen, in a fit, when
-            # it started cold).  Rivals in warm starts too (where the tessellation seed beat
-            # the previous foot point) lowered fandisk's fit further (500 faces, 4.47e-4 →
-            # 4.17e-4 after 8 iterations) but stalled fits of open, folded sheets: the bunny's
-            # ear_back scan, 2,000 faces, stopped after 7 iterations at 1.22e-3 instead of
-            # 9.1e-4, points switching sheets between iterations.
-            rival[:] = -1
-        chosen = torch.from_numpy(np.flatnonzero(rival >= 0)).to(x.device)
+        # rounds (as extra rows of the state), and the closer result is kept.  A warm start
+        # keeps the sheets of the previous foot points (chosen, in a fit, when it started
+        # cold).  Rivals in warm starts too (where the tessellation seed beat the previous foot
+        # point) lowered fandisk's fit further (500 faces, 4.47e-4 → 4.17e-4 after 8
+        # iterations) but stalled fits of open, folded sheets: the bunny's ear_back scan, 2,000
+        # faces, stopped after 7 iterations at 1.22e-3 instead of 9.1e-4, points switching
+        # sheets between iterations.
         n = len(pts)
+        chosen = torch.zeros(0, dtype=torch.int64, device=x.device)
+        if previous is None:
+            rival = _rival_seeds(surf, x, face.cpu().numpy(), seed_face[idx_k])
+            rows = np.flatnonzero(rival >= 0)
+            chosen = torch.from_numpy(rows).to(x.device)
         if chosen.numel():
-            r_idx = idx_k[chosen.cpu().numpy(), rival[chosen.cpu().numpy()]]
+            r_idx = idx_k[rows, rival[rows]]
             other = _State.start(
                 surf,
                 x,
