@@ -368,13 +368,13 @@ def test_separate_parts_each_get_a_closed_component():
 
 
 def test_separate_parts_are_fitted_together():
+    import torch
+
     import fitting
 
     pts, distance = _two_spheres(np.random.default_rng(11), 0.6, 8_000)
     res = fitting.fit_points(pts, faces=1000, iterations=4)
     limit = res.surface.tessellation(2)
-    import torch
-
     x = res.surface(
         torch.from_numpy(res.vertices), torch.from_numpy(limit.face), torch.from_numpy(limit.uv)
     ).numpy()
