@@ -20,9 +20,18 @@ from torch import nn
 from . import rules
 from .creases import SharpnessTags
 from .errors import ParameterError
-from .evaluate import GroupTables, group_tables, inverse_permutation, leaf_weights
+from .evaluate import (
+    TABLE_TILES,
+    GroupTables,
+    group_tables,
+    inverse_permutation,
+    leaf_weights,
+    monomials,
+    tile_split,
+)
 from .feature_eval import PowerTables, feature_group, power_weights
 from .feature_layout import build_feature_layout
+from .merged_eval import MergedTables, merge_groups, segmented_weights, tile_tables
 from .patches import PatchLayout
 from .refine import ring_masks
 from .sparse import SparseMatrix, apply_sparse
@@ -269,7 +278,12 @@ class LoopSurface(nn.Module):
         idx_rows, idx_cols, vals = [], [], []
         for c in self._leaf_weights(tables, face_t, uv_t, rows):
             w = c.weights if c.jacobian is None else _chain_rule(c.weights, c.jacobian, rows)
-            controls = tables.controls[c.group].index_select(0, c.leaf_rows)
+            if c.leaves is not None:
+                assert tables.merged is not None
+                controls = tables.merged.controls[c.leaves, : w.shape[-1]]
+            else:
+                assert c.leaf_rows is not None
+                controls = tables.controls[c.group].index_select(0, c.leaf_rows)
             idx_rows.append(c.points[:, None].expand_as(controls).reshape(-1))
             idx_cols.append(controls.reshape(-1))
             vals.append(w[:, rows.index(row)].reshape(-1))
@@ -394,6 +408,12 @@ class LoopSurface(nn.Module):
                 leaf_identity=torch.from_numpy(
                     np.all(lay.leaf_affine == np.array([[1.0, 0, 0], [0, 1, 0]]), axis=(1, 2))
                 ).to(device),
+                # Power tables' tiles become views of the merged stacks (no extra memory).
+                merged=(
+                    merge_groups(groups, list(lay.controls), lay.leaf_group, lay.leaf_row)
+                    if len(groups) >= MERGE_MIN_GROUPS
+                    else None
+                ),
             )
         return self._tables[key]
 
@@ -424,6 +444,11 @@ class LoopSurface(nn.Module):
             deeper = tables.node_child[node[active]] >= 0
             active, cur = active[deeper], cur[deeper]
         leaf = tables.node_leaf[node]
+        if tables.merged is not None and face.shape[0] < MERGE_POINTS_PER_GROUP * len(
+            tables.groups
+        ):
+            yield from _merged_leaf_weights(tables, tables.merged, leaf, uv, rows, scaled)
+            return
         group = tables.leaf_group[leaf]
         # Leaves whose local coordinates are the face's own (most of them) skip the affine map
         # and the chain rule, so they are taken apart from the rest of their group.
@@ -464,31 +489,41 @@ class LoopSurface(nn.Module):
         parts, sparts, sels = [], [], []
         # Control points per patch, gathered once per call when the query is dense enough:
         # one contiguous row per point is much cheaper to gather than K scattered vertices.
+        # Keys: groups, and -K for the leaves of merged groups with K controls.
         per_patch: dict[int, torch.Tensor] = {}
         dense = face.shape[0] >= 2 * self.layout.num_leaves
         for c in self._leaf_weights(tables, face, uv, rows, scaled=normal):
-            ctrl_table = tables.controls[c.group]
-            if dense and c.group not in per_patch:
-                per_patch[c.group] = xf.index_select(0, ctrl_table.reshape(-1)).view(
-                    ctrl_table.shape[0], ctrl_table.shape[1], xf.shape[1]
-                )
-            if dense:
-                xg = per_patch[c.group].index_select(0, c.leaf_rows)
+            if c.leaves is not None:  # merged groups: controls by leaf, K by the weights
+                assert tables.merged is not None
+                size = c.weights.shape[-1]
+                leaf_controls = tables.merged.controls[:, :size]
+                if dense and -size not in per_patch:
+                    per_patch[-size] = xf.index_select(0, leaf_controls.reshape(-1)).view(
+                        leaf_controls.shape[0], size, xf.shape[1]
+                    )
+                if dense:
+                    xg = per_patch[-size].index_select(0, c.leaves)
+                else:
+                    xg = xf.index_select(0, leaf_controls[c.leaves].reshape(-1))
+                    xg = xg.view(c.leaves.shape[0], size, xf.shape[1])
             else:
-                xg = xf.index_select(0, ctrl_table.index_select(0, c.leaf_rows).reshape(-1))
-                xg = xg.view(c.leaf_rows.shape[0], ctrl_table.shape[1], xf.shape[1])
+                assert c.leaf_rows is not None
+                ctrl_table = tables.controls[c.group]
+                if dense and c.group not in per_patch:
+                    per_patch[c.group] = xf.index_select(0, ctrl_table.reshape(-1)).view(
+                        ctrl_table.shape[0], ctrl_table.shape[1], xf.shape[1]
+                    )
+                if dense:
+                    xg = per_patch[c.group].index_select(0, c.leaf_rows)
+                else:
+                    xg = xf.index_select(0, ctrl_table.index_select(0, c.leaf_rows).reshape(-1))
+                    xg = xg.view(c.leaf_rows.shape[0], ctrl_table.shape[1], xf.shape[1])
             out = torch.bmm(c.weights, xg)
             if c.jacobian is not None:
                 out = _chain_rule(out, c.jacobian, rows)
             parts.append(out)
             if normal:
-                if c.scaled is None:
-                    sparts.append(out[:, 1:3])
-                else:
-                    sout = torch.bmm(c.scaled, xg)
-                    if c.jacobian is not None:
-                        sout = _chain_rule(sout, c.jacobian, [1, 2])
-                    sparts.append(sout)
+                sparts.append(self._scaled_pair(c, out, xg, rows))
             sels.append(c.points)
         p_count = face.shape[0]
         if not parts:
@@ -503,6 +538,19 @@ class LoopSurface(nn.Module):
         values = unfold(torch.cat(parts, dim=0))
         scaled = unfold(torch.cat(sparts, dim=0)) if sparts else values[:, :, :0]
         return values, scaled
+
+    @staticmethod
+    def _scaled_pair(
+        c: _Chunk, out: torch.Tensor, xg: torch.Tensor, rows: list[int]
+    ) -> torch.Tensor:
+        """``(n, 2, 3B)`` tangent pair for normals: the first derivatives (rows 1 and 2 of
+        ``out``) unless the chunk carries scaled weights of its own."""
+        if c.scaled is None:
+            return out[:, 1:3]
+        sout = torch.bmm(c.scaled, xg)
+        if c.jacobian is not None:
+            sout = _chain_rule(sout, c.jacobian, [1, 2])
+        return sout
 
     def _check_vertices(self, vertices: torch.Tensor) -> tuple[torch.Tensor, bool]:
         if not isinstance(vertices, torch.Tensor):
@@ -577,12 +625,100 @@ _CHUNK = 1 << 16  # points per chunk: keeps temporaries in cache
 
 @dataclass
 class _Chunk:
-    group: int  # patch group (index into the layout's valences)
+    group: int  # patch group (index into the layout's valences), -1 for merged groups
     points: torch.Tensor  # (n,) indices of the points in the query
-    leaf_rows: torch.Tensor  # (n,) row of each point's patch in the group's control table
+    leaf_rows: torch.Tensor | None  # (n,) row of each point's patch in the group's control table
     weights: torch.Tensor  # (n, D, K), local coordinates
     scaled: torch.Tensor | None  # (n, 2, K) scaled first derivatives, if they differ
     jacobian: torch.Tensor | None  # (n, 2, 2) ∂st/∂uv, None where it is the identity
+    leaves: torch.Tensor | None = None  # (n,) merged groups: each point's leaf
+
+
+#: Layouts with at least this many patch groups evaluate them merged
+#: (:mod:`loopdiff.merged_eval`); smooth closed meshes have one group per valence.
+MERGE_MIN_GROUPS = 16
+#: ... in calls of fewer points than this many per group.  Group by group, a call costs a fixed
+#: ~1 ms per group and then streams well; merged, it pays per point for sorting and gathering.
+#: Measured on one thread (creased fandisk: 125 groups at 12,946 faces, 321 at 500 faces; the
+#: open bun000 scan at 2,000 faces, 37 groups; random points): merged 2.3–5.5× faster at
+#: 30–80 points per group, 1.0–1.7× at 240–935, 0.8–1.0× at 2,400–27,000.
+MERGE_POINTS_PER_GROUP = 1000
+
+
+def _merged_leaf_weights(
+    tables: _Tables,
+    merged: MergedTables,
+    leaf: torch.Tensor,
+    uv: torch.Tensor,
+    rows: list[int],
+    scaled: bool,
+) -> Iterator[_Chunk]:
+    """:meth:`LoopSurface._leaf_weights` for all groups at once (:mod:`loopdiff.merged_eval`):
+    table products for most points, precomputed rows at tiled patches' corners, and each
+    group's own code for the few points on tiles deeper than the tables."""
+    identity = tables.leaf_identity[leaf]
+    for on_identity in (True, False):
+        pts = torch.nonzero(identity if on_identity else ~identity).squeeze(1)
+        if pts.numel():
+            yield from _merged_part(
+                tables, merged, pts, leaf[pts], uv[pts], on_identity, rows, scaled
+            )
+
+
+def _merged_part(
+    tables: _Tables,
+    merged: MergedTables,
+    pts: torch.Tensor,
+    lf: torch.Tensor,
+    uv: torch.Tensor,
+    on_identity: bool,
+    rows: list[int],
+    scaled: bool,
+) -> Iterator[_Chunk]:
+    """:func:`_merged_leaf_weights` of the points ``pts`` on leaves ``lf``, all of them on
+    leaves whose coordinates are the face's own (``on_identity``) or all on refined ones."""
+    want = scaled and 1 in rows and 2 in rows
+    if on_identity:
+        st, jac = uv, None
+    else:
+        aff = tables.leaf_affine[lf]  # (P, 2, 3)
+        st = torch.einsum("pij,pj->pi", aff[:, :, :2], uv) + aff[:, :, 2]
+        jac = aff[:, :, :2]
+    st = torch.clamp(st, min=0.0)
+    group = tables.leaf_group[lf]
+    klass = merged.group_class[group]
+    at_corner, n, sub, local = tile_split(st)
+    tiled = merged.tiled[group]
+    corner = tiled & at_corner
+    deep = tiled & ~at_corner & (n > TABLE_TILES)
+
+    def chunk(sel: torch.Tensor, w: torch.Tensor, s: torch.Tensor | None) -> _Chunk:
+        return _Chunk(-1, pts[sel], None, w, s, None if jac is None else jac[sel], lf[sel])
+
+    shallow = ~(corner | deep)
+    table = tile_tables(merged, group, sub, n)
+    for c, size in enumerate(merged.sizes):
+        mine = torch.nonzero(shallow & (klass == c)).squeeze(1)
+        if mine.numel():
+            mine = mine[torch.argsort(table[mine])]  # by table: chunks of whole runs, mostly
+            mono = monomials(torch.where(tiled[mine, None], local[mine], st[mine]))
+            for start in range(0, mine.numel(), _CHUNK):
+                part = slice(start, start + _CHUNK)
+                index, w = segmented_weights(merged.tables[c], table[mine[part]], mono[part], rows)
+                yield chunk(mine[part][index], w, None)
+        at = torch.nonzero(corner & (klass == c)).squeeze(1)
+        if at.numel():
+            tab = merged.corner[group[at], :, :size]  # (n, 8, K)
+            yield chunk(at, tab[:, rows], tab[:, 6:8] if want else None)
+    deep_idx = torch.nonzero(deep).squeeze(1)
+    for g in torch.unique(group[deep_idx]).tolist():
+        sel = deep_idx[group[deep_idx] == g]
+        tab_g = tables.groups[g]
+        if isinstance(tab_g, PowerTables):
+            w, s = power_weights(tab_g, st[sel], rows, scaled)
+        else:
+            w, s = leaf_weights(tab_g, st[sel], rows, scaled)
+        yield _Chunk(g, pts[sel], tables.leaf_row[lf[sel]], w, s, None if jac is None else jac[sel])
 
 
 @dataclass
@@ -596,6 +732,7 @@ class _Tables:
     leaf_row: torch.Tensor
     leaf_affine: torch.Tensor
     leaf_identity: torch.Tensor
+    merged: MergedTables | None = None
 
 
 def _chain_rule(w: torch.Tensor, a: torch.Tensor, rows: list[int]) -> torch.Tensor:
