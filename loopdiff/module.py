@@ -639,10 +639,10 @@ class _Chunk:
 MERGE_MIN_GROUPS = 16
 #: ... in calls of fewer points than this many per group.  Group by group, a call costs a fixed
 #: ~1 ms per group and then streams well; merged, it pays per point for sorting and gathering.
-#: Measured on one thread (creased fandisk: 125 groups at 12,946 faces, 321 at 500 faces; the
-#: open bun000 scan at 2,000 faces, 37 groups; random points): merged 2.3–5.5× faster at
-#: 30–80 points per group, 1.0–1.7× at 240–935, 0.8–1.0× at 2,400–27,000.
-MERGE_POINTS_PER_GROUP = 1000
+#: ``benchmarks/small_calls.py`` (one thread, random points; creased fandisk at 12,946 and 500
+#: faces, the open bun000 scan's and the alligator's meshes): merged 1.4–5.6× faster at 29–385
+#: points per group, 1.1–1.9× at 800–1,154, 0.9–1.1× at 2,400–11,500.
+MERGE_POINTS_PER_GROUP = 1500
 
 
 def _merged_leaf_weights(
