@@ -141,3 +141,11 @@ def test_merged_gradients_pass_gradcheck(creased):
         return e.position, e.du, e.normal
 
     assert torch.autograd.gradcheck(fn, (x, uv), eps=1e-6, atol=1e-6, rtol=1e-5)
+    few = slice(0, 8)
+
+    def fn2(uu):
+        return surf.evaluate(x.detach(), face[few], uu, order=1).normal
+
+    assert torch.autograd.gradgradcheck(
+        fn2, (uv[few].detach().requires_grad_(True),), eps=1e-6, atol=1e-5, rtol=1e-4
+    )
