@@ -2,7 +2,8 @@
 
 For every mesh of ``shared/data/meshes`` (Spot with its texture seams merged): 100,000 points
 sampled uniformly on its surface (trimesh, seed 0, no added noise), the initial control mesh
-built from the points (``fitting.initial_mesh``), ``fit_points`` with its defaults, against
+built from the points (``fitting.initial_mesh``) with 500, 2,000 and 5,000 faces (those up to
+60 % of the mesh's own), ``fit_points`` with its defaults, against
 the quadric decimation (trimesh + fast-simplification) of the mesh itself to the same face
 count.  Both are scored on the same every-10th point: RMS point-to-surface distance (exact foot
 points on the limit surface; exact point-to-triangle distances for the decimation), relative to
@@ -41,7 +42,7 @@ from _cases import (
 HERE = Path(__file__).resolve().parent
 MESHES = HERE.parents[1] / "shared" / "data" / "meshes"
 NAMES = ("spot", "fandisk", "teapot", "suzanne", "stanford-bunny", "beetle", "alligator")
-FACES = (500, 2000)
+FACES = (500, 2000, 5000)
 #: A face count is run only up to this fraction of the mesh's own faces (a "decimation" to
 #: more faces than the mesh has is the mesh itself).
 _MAX_FRACTION = 0.6

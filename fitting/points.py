@@ -46,6 +46,14 @@ METHODS = ("lm", "adam", "lbfgs")
 #: final metrics (362k points) took 2.5 s instead of 3.5 s with 1e-9, and the RMS agreed to
 #: 7 digits for every tolerance from 1e-9 to 1e-5.
 _FOOT_TOLERANCE = 1e-7
+#: ``sample="auto"``: fit on at least ``_MIN_SAMPLE`` points and at least ``_POINTS_PER_FACE``
+#: per control face.  100k points sampled from the Stanford bunny mesh / fandisk, 5,000 faces,
+#: RMS of every 10th point: 30k points (6 per face) 2.28e-4 / 6.47e-5 in 27 / 22 s, 60k
+#: 1.93e-4 / 4.28e-5 in 34 / 25 s, all 100k 1.88e-4 / 3.64e-5 in 45 / 29 s; with 30k the
+#: fit RMS of the subset itself was 1.81e-4 / 3.38e-5: the surface follows the subset between
+#: its points.  Up to 2,500 faces "auto" is the 30k of before.
+_MIN_SAMPLE = 30_000
+_POINTS_PER_FACE = 12
 #: Method "lm": the point-to-point weight is the damping of the tangential motion (see
 #: :func:`_adapt_damping`); it halves after an iteration that lowered the RMS, grows 4× after
 #: one that did not, and stays within these multiples of ``FitWeights.point``.
@@ -91,7 +99,7 @@ def fit_points(
     method: str = "lm",
     iterations: int = 8,
     weights: FitWeights | None = None,
-    sample: int | None = 30_000,
+    sample: int | str | None = "auto",
     seed: int = 0,
     tolerance: float = 1e-3,
     time_limit: float | None = None,
@@ -118,8 +126,10 @@ def fit_points(
         iterations: outer iterations (foot points + solve) at most.
         weights: objective weights (:class:`fitting.objective.FitWeights`).
         sample: fit on a random subset of this many points (None: all); the final metrics
-            always use all points.  On the bunny scan 30k points gave 8.2e-4 (every 10th
-            point) against 7.9e-4 with 60k, in half the time.
+            always use all points.  ``"auto"`` (default): 30,000, or 12 per face of the
+            control mesh where that is more (5,000 faces: 60,000).  On the bunny scan at 2,000
+            faces 30k points gave 8.2e-4 (every 10th point) against 7.9e-4 with 60k, in half
+            the time; at 5,000 faces a 30k subset is too sparse (:data:`_POINTS_PER_FACE`).
         seed: makes the subset, the initial mesh and the optimizers reproducible.
         tolerance: stop when the relative RMS improvement of an iteration is at most this (with
             adaptive damping: of the last two iterations, as one failed step is retried).
@@ -187,6 +197,7 @@ def fit_points(
         )
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    _subset_size(sample, 1)  # a bad value fails before the initial mesh is built
     pts = check_points(points)
     diag = bounding_box_diagonal(pts)
     if diag <= 0:
@@ -217,7 +228,7 @@ def fit_points(
         sharp = _creases(creases, v0, f0)
     surf = LoopSurface(f0, num_vertices=len(v0), creases=sharp)
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
-    subset = _fit_subset(pts, sample, seed)
+    subset = _fit_subset(pts, _subset_size(sample, len(f0)), seed)
     sub_t = torch.from_numpy(subset)
     tree = cKDTree(subset)
     smooth = thin_plate_rows(surf) if weights.thin_plate else None
@@ -380,7 +391,11 @@ def _fit_coarse_to_fine(
 
         v, f = mesh_from_user(*init)
     init_seconds = time.perf_counter() - t_init
-    sample, seed = options["sample"], options["seed"]
+    seed = options["seed"]
+    # The last stage's size decides "auto"; it is passed on resolved, so that the last stage
+    # draws the same subset.
+    sample = _subset_size(options["sample"], len(f) * 4**levels)
+    options = {**options, "sample": sample}
     subset = _fit_subset(pts, sample, seed)  # the subset the last stage's fit_points draws
     ratio = bounding_box_diagonal(subset) / bounding_box_diagonal(pts)
     t0 = time.perf_counter()
@@ -478,6 +493,18 @@ def _adapt_damping(weight: float, improved: bool, base: float) -> float:
     low, high = _DAMPING_RANGE
     factor = 0.5 if improved else 4.0
     return float(min(max(weight * factor, base * low), base * high))
+
+
+def _subset_size(sample: object, faces: int) -> int | None:
+    """The number of points to fit on for ``sample`` (``"auto"``, a positive int or None: all)
+    and a control mesh of ``faces`` faces; ValueError naming any other value."""
+    if isinstance(sample, str) and sample == "auto":
+        return max(_MIN_SAMPLE, _POINTS_PER_FACE * faces)
+    if sample is None:
+        return None
+    if isinstance(sample, bool) or not isinstance(sample, int | np.integer) or sample < 1:
+        raise ValueError(f"sample must be 'auto', a positive integer or None (all), got {sample!r}")
+    return int(sample)
 
 
 def _fit_subset(pts: np.ndarray, sample: int | None, seed: int) -> np.ndarray:

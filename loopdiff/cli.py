@@ -273,6 +273,19 @@ def _is_number(text: str) -> bool:
     return True
 
 
+def _sample_count(text: str) -> int | str | None:
+    """``--sample``: ``auto``, 0 (all points) or a positive count (argparse names a bad one)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        count = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a count, got {text!r}") from None
+    if count < 0:
+        raise argparse.ArgumentTypeError(f"must be 'auto', 0 (all) or positive, got {count}")
+    return count or None
+
+
 def _crease_angle(args: argparse.Namespace, source: str) -> float | None:
     """``--crease-angle`` if it is a dihedral angle in [0, 180) degrees (or not given)."""
     import numpy as np
@@ -620,7 +633,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             faces=args.faces,
             method=args.method,
             iterations=args.iterations,
-            sample=args.sample if args.sample > 0 else None,
+            sample=args.sample,
             seed=args.seed,
             outdir=args.output,
             progress=not out.quiet,
@@ -1032,7 +1045,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm", help="solver")
     p.add_argument("--iterations", type=int, default=8, help="outer iterations at most")
     p.add_argument(
-        "--sample", type=int, default=30_000, help="fit on this many random points (0: all)"
+        "--sample",
+        type=_sample_count,
+        default="auto",
+        help="fit on this many random points (0: all; auto: 30,000 or 12 per control face, "
+        "whichever is more)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument(

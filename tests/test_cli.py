@@ -73,6 +73,13 @@ def test_usage_error_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert "required" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("bad", ["-3", "many", "1.5"])
+def test_fit_points_bad_sample_exits_2(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["fit-points", "cloud.xyz", "--sample", bad, "-o", "out"]) == 2
+    err = capsys.readouterr().err
+    assert "--sample" in err and bad in err
+
+
 def test_info(ico: Path) -> None:
     res = run("info", ico.name, cwd=ico.parent)
     assert res.returncode == 0, res.stderr

@@ -126,6 +126,25 @@ def test_seed_makes_runs_reproducible(truth):
     assert np.array_equal(a.vertices, b.vertices)
 
 
+def test_auto_sample_grows_with_the_control_mesh(truth, monkeypatch):
+    # Scaled down: at least 600 points, 12 per face; the 80-face truth mesh needs 960 of 1,500.
+    _, f, pts, start, _, _ = truth
+    monkeypatch.setattr(points_module, "_MIN_SAMPLE", 600)
+    res = fitting.fit_points(pts, init=(start, f), iterations=1)
+    assert res.metrics["fit_points"] == 12 * len(f) == 960
+    monkeypatch.setattr(points_module, "_MIN_SAMPLE", 1200)
+    assert fitting.fit_points(pts, init=(start, f), iterations=1).metrics["fit_points"] == 1200
+    both = fitting.fit_points(pts, init=(start, f), iterations=1, sample=1200)
+    assert both.metrics["fit_points"] == 1200
+
+
+@pytest.mark.parametrize("bad", [0, -5, 2.5, "all", True])
+def test_bad_sample_is_rejected(truth, bad):
+    _, f, pts, start, _, _ = truth
+    with pytest.raises(ValueError, match="sample must be 'auto', a positive integer or None"):
+        fitting.fit_points(pts, init=(start, f), sample=bad)
+
+
 @pytest.mark.parametrize(
     ("bad", "needle"),
     [(np.zeros((0, 3)), "empty"), (np.full((10, 3), np.nan), "NaN"), (np.zeros((10, 2)), "3")],
