@@ -462,19 +462,8 @@ class LoopSurface(nn.Module):
             for start in range(0, members.numel(), _CHUNK):
                 sel = members[start : start + _CHUNK]
                 lf = leaf[sel]
-                uv_sel = uv[sel]
-                if identity:
-                    st, jac = uv_sel, None
-                else:
-                    aff = tables.leaf_affine[lf]  # (P, 2, 3)
-                    st = torch.einsum("pij,pj->pi", aff[:, :, :2], uv_sel) + aff[:, :, 2]
-                    jac = aff[:, :, :2]
-                st = torch.clamp(st, min=0.0)
-                tab = tables.groups[g]
-                if isinstance(tab, PowerTables):
-                    w, s = power_weights(tab, st, rows, scaled)
-                else:
-                    w, s = leaf_weights(tab, st, rows, scaled)
+                st, jac = _local_coordinates(tables, lf, uv[sel], identity)
+                w, s = _group_weights(tables.groups[g], st, rows, scaled)
                 yield _Chunk(g, sel, tables.leaf_row[lf], w, s, jac)
 
     def _evaluate(
@@ -645,6 +634,27 @@ MERGE_MIN_GROUPS = 16
 MERGE_POINTS_PER_GROUP = 1500
 
 
+def _local_coordinates(
+    tables: _Tables, lf: torch.Tensor, uv: torch.Tensor, identity: bool
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``(st, ∂st/∂uv)`` of face parameters ``uv`` on leaves ``lf`` (the Jacobian None where
+    all of them are the face's own coordinates, ``identity``)."""
+    if identity:
+        return torch.clamp(uv, min=0.0), None
+    aff = tables.leaf_affine[lf]  # (P, 2, 3)
+    st = torch.einsum("pij,pj->pi", aff[:, :, :2], uv) + aff[:, :, 2]
+    return torch.clamp(st, min=0.0), aff[:, :, :2]
+
+
+def _group_weights(
+    tab: GroupTables | PowerTables, st: torch.Tensor, rows: list[int], scaled: bool
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """One group's weights at local ``st``, by the kind of its tables."""
+    if isinstance(tab, PowerTables):
+        return power_weights(tab, st, rows, scaled)
+    return leaf_weights(tab, st, rows, scaled)
+
+
 def _merged_leaf_weights(
     tables: _Tables,
     merged: MergedTables,
@@ -678,13 +688,7 @@ def _merged_part(
     """:func:`_merged_leaf_weights` of the points ``pts`` on leaves ``lf``, all of them on
     leaves whose coordinates are the face's own (``on_identity``) or all on refined ones."""
     want = scaled and 1 in rows and 2 in rows
-    if on_identity:
-        st, jac = uv, None
-    else:
-        aff = tables.leaf_affine[lf]  # (P, 2, 3)
-        st = torch.einsum("pij,pj->pi", aff[:, :, :2], uv) + aff[:, :, 2]
-        jac = aff[:, :, :2]
-    st = torch.clamp(st, min=0.0)
+    st, jac = _local_coordinates(tables, lf, uv, on_identity)
     group = tables.leaf_group[lf]
     klass = merged.group_class[group]
     at_corner, n, sub, local = tile_split(st)
@@ -713,11 +717,7 @@ def _merged_part(
     deep_idx = torch.nonzero(deep).squeeze(1)
     for g in torch.unique(group[deep_idx]).tolist():
         sel = deep_idx[group[deep_idx] == g]
-        tab_g = tables.groups[g]
-        if isinstance(tab_g, PowerTables):
-            w, s = power_weights(tab_g, st[sel], rows, scaled)
-        else:
-            w, s = leaf_weights(tab_g, st[sel], rows, scaled)
+        w, s = _group_weights(tables.groups[g], st[sel], rows, scaled)
         yield _Chunk(g, pts[sel], tables.leaf_row[lf[sel]], w, s, None if jac is None else jac[sel])
 
 
