@@ -10,10 +10,13 @@ Almost every point needs only one table product, ``monomials(st) @ T``: a polyno
 one table, an irregular or power patch one per shallow tile (sub-triangle ``k``, tile
 ``n <= TABLE_TILES``; :mod:`loopdiff.evaluate`, :mod:`loopdiff.feature_eval`).  Here all those
 tables are stacked, one stack per number of control points, and the points' products are a
-*segmented* matrix product per stack: points sorted by table, runs of equal tables bucketed by
-length (powers of two) and each bucket one batched ``bmm``.  Points *at* the corner of a tiled patch
-take precomputed rows (they do not depend on ``st``); points on deeper tiles (``s + t <
-2^-TABLE_TILES``, rare) are handed back to their group's own code.
+*segmented* matrix product per stack: points sorted by table, long runs of one table one
+product each, shorter runs bucketed by length (powers of two), each bucket one batched ``bmm``.
+Points *at* the corner of a tiled patch take precomputed rows (they do not depend on ``st``);
+points on deeper tiles (``s + t < 2^-TABLE_TILES``, rare) are handed back to their group's own
+code.  :class:`loopdiff.LoopSurface` uses this for layouts of many groups and calls of few
+points per group (``loopdiff.module.MERGE_MIN_GROUPS``, ``MERGE_POINTS_PER_GROUP``; measured in
+``benchmarks/small_calls.py``); large calls stream well group by group.
 """
 
 from __future__ import annotations

@@ -138,6 +138,16 @@ def test_auto_sample_grows_with_the_control_mesh(truth, monkeypatch):
     assert both.metrics["fit_points"] == 1200
 
 
+def test_auto_sample_of_coarse_to_fine_follows_the_last_stage(truth, monkeypatch):
+    # 80 faces subdivided once: 320; at 3 points per face the last stage fits 960 points.
+    _, f, pts, start, _, _ = truth
+    monkeypatch.setattr(points_module, "_MIN_SAMPLE", 100)
+    monkeypatch.setattr(points_module, "_POINTS_PER_FACE", 3)
+    res = fitting.fit_points(pts, init=(start, f), iterations=1, coarse_to_fine=1, method="adam")
+    assert [s["faces"] for s in res.metrics["stages"]] == [len(f), 4 * len(f)]
+    assert res.metrics["fit_points"] == 3 * 4 * len(f) == 960
+
+
 @pytest.mark.parametrize("bad", [0, -5, 2.5, "all", True])
 def test_bad_sample_is_rejected(truth, bad):
     _, f, pts, start, _, _ = truth
