@@ -159,7 +159,10 @@ def fit_points(
             (fandisk, 500 faces: RMS 4.5e-4 of the diagonal smooth, 1.7e-4 with 40°, against
             3.0e-4 for the decimation).  Not a default: a coarse mesh of a smooth shape has
             large dihedral angles too (Spot, 500 faces, 40°: 5.7e-4 against 4.1e-4 smooth).
-            Kept in the checkpoint, so ``resume`` continues with the same creases.
+            Kept in the checkpoint, so ``resume`` continues with the same creases.  With
+            ``coarse_to_fine`` they are tagged on the coarse mesh and carried through each
+            subdivision (:func:`loopdiff.subdivide_tagged`: child edges, a finite sharpness
+            one less).
         surface: the automatic initial mesh: ``"auto"`` (closed where the points enclose a
             volume, else open: a single range scan, a terrain), ``"closed"`` or ``"open"``
             (:func:`fitting.init.initial_mesh`).  Ignored with ``init`` or ``resume``.
@@ -169,8 +172,6 @@ def fit_points(
     """
     if coarse_to_fine < 0:
         raise ValueError(f"coarse_to_fine must be >= 0, got {coarse_to_fine}")
-    if coarse_to_fine and creases is not None:
-        raise ValueError("coarse_to_fine does not carry creases through subdivision yet")
     if coarse_to_fine and resume is None:
         return _fit_coarse_to_fine(
             points,
@@ -193,6 +194,7 @@ def fit_points(
                 "write_outputs": write_outputs,
                 "adaptive_damping": adaptive_damping,
                 "surface": surface,
+                "creases": creases,
             },
         )
     if method not in METHODS:
@@ -225,7 +227,7 @@ def fit_points(
         v0, f0 = initial_mesh(pts, faces=faces, seed=seed, surface=surface)
     init_seconds = time.perf_counter() - t_init
     if resume is None:
-        sharp = _creases(creases, v0, f0)
+        sharp = _creases(_renumbered(creases, init, v0), v0, f0)
     surf = LoopSurface(f0, num_vertices=len(v0), creases=sharp)
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
     subset = _fit_subset(pts, _subset_size(sample, len(f0)), seed)
@@ -391,6 +393,7 @@ def _fit_coarse_to_fine(
 
         v, f = mesh_from_user(*init)
     init_seconds = time.perf_counter() - t_init
+    sharp = _creases(_renumbered(options.pop("creases"), init, v), v, f)
     seed = options["seed"]
     # The last stage's size decides "auto"; it is passed on resolved, so that the last stage
     # draws the same subset.
@@ -414,7 +417,7 @@ def _fit_coarse_to_fine(
         if not last:
             opts["sample"] = None
         seen = pts if last else subset
-        res = fit_points(seen, init=(v, f), **opts)
+        res = fit_points(seen, init=(v, f), creases=sharp, **opts)
         done = int(history[-1]["iteration"]) if history else 0
         scale = 1.0 if last else ratio  # coarse RMS were relative to the subset's diagonal
         entries = res.history if not history else res.history[1:]  # [0] is the same surface
@@ -439,7 +442,8 @@ def _fit_coarse_to_fine(
         )
         if res.metrics["status"] in ("interrupted", "time") or last:
             break
-        v, f = loopdiff.subdivide(res.vertices, res.faces, levels=1)
+        # With the creases' rules, so that the subdivided mesh has the fitted limit surface.
+        v, f, sharp, _ = loopdiff.subdivide_tagged(res.vertices, res.faces, 1, creases=sharp)
         v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
     assert res is not None
     res.history = history
@@ -453,7 +457,7 @@ def _fit_coarse_to_fine(
     )
     outdir = options["outdir"]
     if outdir is not None:
-        _checkpoint(Path(outdir), res.vertices, res.faces, history)
+        _checkpoint(Path(outdir), res.vertices, res.faces, history, res.creases)
         if options["write_outputs"]:
             from .outputs import save_fit
 
@@ -581,6 +585,25 @@ def _creases(
     edges = np.asarray(creases[0], dtype=np.int64).reshape(-1, 2)
     sharpness = np.broadcast_to(np.asarray(creases[1], dtype=np.float64), (len(edges),)).copy()
     return edges, sharpness
+
+
+def _renumbered(creases: object, init: object, vertices: np.ndarray) -> object:
+    """Explicit crease edges given in the numbering of the user's ``init`` mesh, in the
+    numbering of its cleaned version ``vertices`` (:func:`fitting.init.mesh_from_user` merges
+    vertices at one position and drops unused ones), matched by position; an edge whose end
+    was dropped keeps an id of -1 (and is then named as not an edge).  Angles and None pass."""
+    if init is None or not isinstance(creases, (tuple, list)) or len(creases) != 2:
+        return creases
+    user = np.asarray(init[0], dtype=np.float64)  # type: ignore[index]
+    if user.shape == vertices.shape and np.array_equal(user, vertices):
+        return creases
+    dist, new = cKDTree(vertices).query(user)
+    scale = max(float(np.abs(vertices).max()), 1.0)
+    new = np.where(dist <= 1e-7 * scale, new, -1)
+    edges = np.asarray(creases[0], dtype=np.int64).reshape(-1, 2)
+    if edges.size and (edges.min() < 0 or edges.max() >= len(user)):
+        return creases  # out of range: _creases / LoopSurface name the bad edge
+    return new[edges], creases[1]
 
 
 def _checkpoint(

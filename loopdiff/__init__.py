@@ -16,7 +16,7 @@ from .io import load_mesh, save_mesh, to_trimesh
 from .module import LimitEvaluation, LoopSurface
 from .repair import RepairedMesh, RepairReport, repair_mesh
 from .sparse import SparseMatrix
-from .subdivision import subdivide
+from .subdivision import subdivide, subdivide_tagged
 from .topology import MeshTopology
 
 __version__ = "0.1.0"
@@ -39,6 +39,7 @@ __all__ = [
     "repair_mesh",
     "save_mesh",
     "subdivide",
+    "subdivide_tagged",
     "tag_creases",
     "to_trimesh",
 ]

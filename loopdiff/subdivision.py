@@ -11,7 +11,7 @@ from .refine_sharp import refine_sharp
 from .sparse import SparseMatrix, apply_sparse
 from .topology import MeshTopology
 
-__all__ = ["subdivide"]
+__all__ = ["subdivide", "subdivide_tagged"]
 
 
 def subdivide(
@@ -56,6 +56,71 @@ def subdivide(
         >>> v1.shape, f1.shape
         ((6, 3), (4, 3))
     """
+    x, f, _ = _subdivide(vertices, faces, levels, creases, corners, boundary)
+    return x, f
+
+
+def subdivide_tagged(
+    vertices: torch.Tensor | np.ndarray,
+    faces: object,
+    levels: int = 1,
+    creases: tuple[object, object] | None = None,
+    corners: tuple[object, object] | None = None,
+    boundary: str = "edge_only",
+) -> tuple[
+    torch.Tensor | np.ndarray,
+    np.ndarray,
+    tuple[np.ndarray, np.ndarray] | None,
+    tuple[np.ndarray, np.ndarray] | None,
+]:
+    """:func:`subdivide`, also returning the subdivided mesh's sharp features, so that
+    ``LoopSurface(faces', creases=creases', corners=corners')`` has the same limit surface.
+
+    Each sharp edge becomes its two child edges, a finite sharpness one less (features that
+    reach 0 are smooth and left out); tagged corners keep their vertex id (even vertices keep
+    theirs).  Boundary edges are sharp by the rules and are not listed.
+
+    Returns:
+        ``(vertices, faces, creases, corners)``: as :func:`subdivide`; ``creases`` ``(edges
+        (K, 2), sharpness (K,))`` and ``corners`` ``(vertices (C,), sharpness (C,))`` in the
+        subdivided mesh's ids, each None when there are none.
+
+    Example:
+        >>> import numpy as np
+        >>> v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+        >>> f = [[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]]   # a tetrahedron
+        >>> _, _, creases, _ = subdivide_tagged(v, f, creases=([[0, 1]], 2.5))
+        >>> creases[0].tolist(), creases[1].tolist()
+        ([[0, 4], [1, 4]], [1.5, 1.5])
+    """
+    x, f, tags = _subdivide(vertices, faces, levels, creases, corners, boundary)
+    if tags is None:
+        return x, f, None, None
+    topo = tags.topology
+    interior = np.ones(topo.num_edges, dtype=bool)
+    interior[topo.halfedge_edge[topo.twin < 0]] = False
+    sharp_edges = np.flatnonzero(interior & (tags.edge > 0))
+    sharp_vertices = np.flatnonzero(tags.vertex > 0)
+    out_creases = (
+        (topo.edges[sharp_edges].copy(), tags.edge[sharp_edges].copy())
+        if sharp_edges.size
+        else None
+    )
+    out_corners = (
+        (sharp_vertices, tags.vertex[sharp_vertices].copy()) if sharp_vertices.size else None
+    )
+    return x, f, out_creases, out_corners
+
+
+def _subdivide(
+    vertices: torch.Tensor | np.ndarray,
+    faces: object,
+    levels: int,
+    creases: tuple[object, object] | None,
+    corners: tuple[object, object] | None,
+    boundary: str,
+) -> tuple[torch.Tensor | np.ndarray, np.ndarray, SharpnessTags | None]:
+    """:func:`subdivide`'s work; the tags of the result (None for a closed untagged mesh)."""
     if levels < 0:
         raise ValueError(f"levels must be >= 0, got {levels}")
     if boundary not in BOUNDARY_OPTIONS:
@@ -75,9 +140,9 @@ def subdivide(
             x = apply_sparse(SparseMatrix(ref.matrix), x)
             f = ref.faces
             topo = MeshTopology.from_faces(f, ref.num_vertices)
-    else:
-        for _ in range(levels):
-            sharp = refine_sharp(tags)
-            x = apply_sparse(SparseMatrix(sharp.matrix), x)
-            f, tags = sharp.faces, sharp.tags
-    return (x.detach().numpy() if is_numpy else x), f
+        return (x.detach().numpy() if is_numpy else x), f, None
+    for _ in range(levels):
+        sharp = refine_sharp(tags)
+        x = apply_sparse(SparseMatrix(sharp.matrix), x)
+        f, tags = sharp.faces, sharp.tags
+    return (x.detach().numpy() if is_numpy else x), f, tags

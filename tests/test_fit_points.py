@@ -320,6 +320,45 @@ def test_creases_let_the_fit_follow_sharp_edges(cube):
     assert np.allclose(same.vertices, sharp.vertices)
 
 
+def test_coarse_to_fine_carries_the_creases(cube):
+    pts, v, f = cube
+    res = fitting.fit_points(
+        pts, init=(v, f), iterations=3, sample=None, creases=30.0, coarse_to_fine=1
+    )
+    assert [s["faces"] for s in res.metrics["stages"]] == [len(f), 4 * len(f)]
+    # Each of the 24 crease edges of the coarse mesh splits in two, still infinitely sharp.
+    assert res.metrics["creases"] == 48 and np.isinf(res.creases[1]).all()
+    # The subdivided creases are the cube's edges: both ends of each on two of its planes.
+    ends = res.vertices[res.creases[0]]  # (48, 2, 3)
+    on_planes = (np.abs(np.abs(ends) - 0.5) < 0.05).sum(axis=2)
+    assert (on_planes >= 2).all()
+    # Subdividing with the creases' rules keeps the limit surface: no jump at the stage
+    # boundary, and the refit ends far below a smooth fit's 1.1e-3.
+    rms = [h["rms"] for h in res.history]
+    assert all(b <= a * (1 + 1e-9) for a, b in itertools.pairwise(rms))
+    assert res.metrics["rms"] < 3e-4
+
+
+def test_explicit_creases_follow_the_cleaning_of_the_user_mesh(cube):
+    pts, v, f = cube
+    edges, _ = loopdiff.tag_creases(v, f, 30.0)
+    # The same mesh with a seam: vertex 0 duplicated (a new last vertex) in half of its faces.
+    seam = np.vstack([v, v[:1]])
+    g = f.copy()
+    uses = np.flatnonzero((g == 0).any(1))[::2]
+    g[uses] = np.where(g[uses] == 0, len(v), g[uses])
+    user_edges = edges.copy()
+    at0 = np.flatnonzero((edges == 0).any(1))[0]
+    user_edges[at0] = np.where(edges[at0] == 0, len(v), edges[at0])  # named via the duplicate
+    # mesh_from_user merges the duplicate back (and renumbers nothing else here): the creases
+    # must come out as the cube's own.
+    res = fitting.fit_points(
+        pts, init=(seam, g), iterations=1, sample=None, creases=(user_edges, np.inf)
+    )
+    got = {tuple(sorted(e)) for e in res.creases[0].tolist()}
+    assert got == {tuple(sorted(e)) for e in edges.tolist()}
+
+
 def test_resume_keeps_the_creases(cube, tmp_path):
     pts, v, f = cube
     first = fitting.fit_points(
@@ -339,7 +378,6 @@ def test_resume_keeps_the_creases(cube, tmp_path):
     [
         ({"creases": 200.0}, "180"),
         ({"creases": "sharp"}, "creases must be"),
-        ({"creases": 30.0, "coarse_to_fine": 1}, "coarse_to_fine"),
     ],
 )
 def test_bad_creases_are_rejected(cube, kwargs, needle):

@@ -401,3 +401,69 @@ def test_limit_positions_agree_with_opensubdiv_except_at_darts(name):
     np.testing.assert_allclose(
         lim[ids][keep], ref["position"][keep], rtol=0, atol=1e-12 * np.abs(v).max()
     )
+
+
+# ----------------------------------------------------------------------- subdivide_tagged
+
+
+@pytest.fixture(scope="module")
+def tagged_mesh():
+    """A random closed mesh with infinitely sharp and semi-sharp creases and two corners."""
+    v, f = random_closed_mesh(5)
+    edges, _ = loopdiff.tag_creases(v, f, 25.0)
+    sharpness = np.where(np.arange(len(edges)) % 3 == 0, 1.5, np.inf)
+    corners = (np.unique(edges[:4].ravel())[:2], np.inf)
+    return v, f, (edges, sharpness), corners
+
+
+def test_subdivide_tagged_twice_equals_two_levels_at_once(tagged_mesh):
+    v, f, creases, corners = tagged_mesh
+    v2, f2 = subdivide(v, f, 2, creases=creases, corners=corners)
+    v1, f1, c1, k1 = loopdiff.subdivide_tagged(v, f, 1, creases=creases, corners=corners)
+    w2, g2, c2, _ = loopdiff.subdivide_tagged(v1, f1, 1, creases=c1, corners=k1)
+    np.testing.assert_array_equal(g2, f2)
+    np.testing.assert_allclose(w2, v2, rtol=0, atol=1e-14)
+    # Sharpness 1.5 drops to 0.5 and then out; infinite creases double their edges each level.
+    assert c1 is not None and c2 is not None
+    assert sorted(set(c1[1].tolist())) == [0.5, np.inf]
+    assert set(c2[1].tolist()) == {np.inf}
+    assert len(c2[0]) == 2 * int(np.isinf(c1[1]).sum())
+    assert k1 is not None and np.array_equal(k1[0], corners[0])  # even vertices keep their ids
+
+
+def test_subdivide_tagged_keeps_the_limit_surface(tagged_mesh):
+    v, f, creases, corners = tagged_mesh
+    v1, f1, c1, k1 = loopdiff.subdivide_tagged(v, f, 1, creases=creases, corners=corners)
+    before = loopdiff.LoopSurface(f, len(v), creases=creases, corners=corners)
+    after = loopdiff.LoopSurface(f1, len(v1), creases=c1, corners=k1)
+    lim0 = before.limit_points(torch.from_numpy(v)).numpy()
+    lim1 = after.limit_points(torch.from_numpy(v1)).numpy()
+    np.testing.assert_allclose(lim1[: len(v)], lim0, rtol=0, atol=1e-12)
+    # Odd vertex of edge e sits at V + e: its limit is the limit surface at that edge's midpoint.
+    topo = loopdiff.MeshTopology.from_faces(f)
+    e = np.arange(0, topo.num_edges, 7)
+    a, b = topo.edges[e, 0], topo.edges[e, 1]
+    face, uv = _edge_midpoints(f, a, b)
+    mid = before(torch.from_numpy(v), torch.from_numpy(face), torch.from_numpy(uv)).numpy()
+    np.testing.assert_allclose(lim1[len(v) + e], mid, rtol=0, atol=1e-11)
+
+
+def _edge_midpoints(f: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """``(face, uv)`` of the midpoint of each edge ``(a_i, b_i)`` in one face containing it."""
+    corner_uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    face, uv = [], []
+    for p, q in zip(a, b, strict=True):
+        i = int(np.flatnonzero((f == p).any(1) & (f == q).any(1))[0])
+        cp, cq = int(np.flatnonzero(f[i] == p)[0]), int(np.flatnonzero(f[i] == q)[0])
+        face.append(i)
+        uv.append((corner_uv[cp] + corner_uv[cq]) / 2)
+    return np.array(face), np.array(uv)
+
+
+def test_subdivide_tagged_of_an_untagged_closed_mesh_has_no_tags():
+    v, f = octahedron()
+    v1, f1, creases, corners = loopdiff.subdivide_tagged(v, f, 1)
+    assert creases is None and corners is None
+    w1, g1 = subdivide(v, f, 1)
+    np.testing.assert_array_equal(v1, w1)
+    np.testing.assert_array_equal(f1, g1)
