@@ -278,12 +278,8 @@ class LoopSurface(nn.Module):
         idx_rows, idx_cols, vals = [], [], []
         for c in self._leaf_weights(tables, face_t, uv_t, rows):
             w = c.weights if c.jacobian is None else _chain_rule(c.weights, c.jacobian, rows)
-            if c.leaves is not None:
-                assert tables.merged is not None
-                controls = tables.merged.controls[c.leaves, : w.shape[-1]]
-            else:
-                assert c.leaf_rows is not None
-                controls = tables.controls[c.group].index_select(0, c.leaf_rows)
+            _, table, index = _control_table(tables, c)
+            controls = table.index_select(0, index)
             idx_rows.append(c.points[:, None].expand_as(controls).reshape(-1))
             idx_cols.append(controls.reshape(-1))
             vals.append(w[:, rows.index(row)].reshape(-1))
@@ -478,35 +474,19 @@ class LoopSurface(nn.Module):
         parts, sparts, sels = [], [], []
         # Control points per patch, gathered once per call when the query is dense enough:
         # one contiguous row per point is much cheaper to gather than K scattered vertices.
-        # Keys: groups, and -K for the leaves of merged groups with K controls.
         per_patch: dict[int, torch.Tensor] = {}
         dense = face.shape[0] >= 2 * self.layout.num_leaves
         for c in self._leaf_weights(tables, face, uv, rows, scaled=normal):
-            if c.leaves is not None:  # merged groups: controls by leaf, K by the weights
-                assert tables.merged is not None
-                size = c.weights.shape[-1]
-                leaf_controls = tables.merged.controls[:, :size]
-                if dense and -size not in per_patch:
-                    per_patch[-size] = xf.index_select(0, leaf_controls.reshape(-1)).view(
-                        leaf_controls.shape[0], size, xf.shape[1]
-                    )
-                if dense:
-                    xg = per_patch[-size].index_select(0, c.leaves)
-                else:
-                    xg = xf.index_select(0, leaf_controls[c.leaves].reshape(-1))
-                    xg = xg.view(c.leaves.shape[0], size, xf.shape[1])
+            key, ctrl_table, index = _control_table(tables, c)
+            if dense and key not in per_patch:
+                per_patch[key] = xf.index_select(0, ctrl_table.reshape(-1)).view(
+                    ctrl_table.shape[0], ctrl_table.shape[1], xf.shape[1]
+                )
+            if dense:
+                xg = per_patch[key].index_select(0, index)
             else:
-                assert c.leaf_rows is not None
-                ctrl_table = tables.controls[c.group]
-                if dense and c.group not in per_patch:
-                    per_patch[c.group] = xf.index_select(0, ctrl_table.reshape(-1)).view(
-                        ctrl_table.shape[0], ctrl_table.shape[1], xf.shape[1]
-                    )
-                if dense:
-                    xg = per_patch[c.group].index_select(0, c.leaf_rows)
-                else:
-                    xg = xf.index_select(0, ctrl_table.index_select(0, c.leaf_rows).reshape(-1))
-                    xg = xg.view(c.leaf_rows.shape[0], ctrl_table.shape[1], xf.shape[1])
+                xg = xf.index_select(0, ctrl_table.index_select(0, index).reshape(-1))
+                xg = xg.view(index.shape[0], ctrl_table.shape[1], xf.shape[1])
             out = torch.bmm(c.weights, xg)
             if c.jacobian is not None:
                 out = _chain_rule(out, c.jacobian, rows)
@@ -632,6 +612,20 @@ MERGE_MIN_GROUPS = 16
 #: faces, the open bun000 scan's and the alligator's meshes): merged 1.4–5.6× faster at 29–385
 #: points per group, 1.1–1.9× at 800–1,154, 0.9–1.1× at 2,400–11,500.
 MERGE_POINTS_PER_GROUP = 1500
+
+
+def _control_table(tables: _Tables, c: _Chunk) -> tuple[int, torch.Tensor, torch.Tensor]:
+    """``(key, table (R, K), index (n,))``: the chunk's control ids are ``table[index]``.
+
+    A group's own table by leaf row (key: the group), or for merged groups the leaves' table
+    cut to the chunk's width (key: ``-K``), so that :meth:`LoopSurface._evaluate` can gather
+    each table's control points once per call."""
+    if c.leaves is not None:
+        assert tables.merged is not None
+        size = c.weights.shape[-1]
+        return -size, tables.merged.controls[:, :size], c.leaves
+    assert c.leaf_rows is not None
+    return c.group, tables.controls[c.group], c.leaf_rows
 
 
 def _local_coordinates(

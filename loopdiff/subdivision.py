@@ -56,7 +56,7 @@ def subdivide(
         >>> v1.shape, f1.shape
         ((6, 3), (4, 3))
     """
-    x, f, _ = _subdivide(vertices, faces, levels, creases, corners, boundary)
+    x, f, _, _ = subdivide_tagged(vertices, faces, levels, creases, corners, boundary)
     return x, f
 
 
@@ -93,34 +93,6 @@ def subdivide_tagged(
         >>> creases[0].tolist(), creases[1].tolist()
         ([[0, 4], [1, 4]], [1.5, 1.5])
     """
-    x, f, tags = _subdivide(vertices, faces, levels, creases, corners, boundary)
-    if tags is None:
-        return x, f, None, None
-    topo = tags.topology
-    interior = np.ones(topo.num_edges, dtype=bool)
-    interior[topo.halfedge_edge[topo.twin < 0]] = False
-    sharp_edges = np.flatnonzero(interior & (tags.edge > 0))
-    sharp_vertices = np.flatnonzero(tags.vertex > 0)
-    out_creases = (
-        (topo.edges[sharp_edges].copy(), tags.edge[sharp_edges].copy())
-        if sharp_edges.size
-        else None
-    )
-    out_corners = (
-        (sharp_vertices, tags.vertex[sharp_vertices].copy()) if sharp_vertices.size else None
-    )
-    return x, f, out_creases, out_corners
-
-
-def _subdivide(
-    vertices: torch.Tensor | np.ndarray,
-    faces: object,
-    levels: int,
-    creases: tuple[object, object] | None,
-    corners: tuple[object, object] | None,
-    boundary: str,
-) -> tuple[torch.Tensor | np.ndarray, np.ndarray, SharpnessTags | None]:
-    """:func:`subdivide`'s work; the tags of the result (None for a closed untagged mesh)."""
     if levels < 0:
         raise ValueError(f"levels must be >= 0, got {levels}")
     if boundary not in BOUNDARY_OPTIONS:
@@ -140,9 +112,23 @@ def _subdivide(
             x = apply_sparse(SparseMatrix(ref.matrix), x)
             f = ref.faces
             topo = MeshTopology.from_faces(f, ref.num_vertices)
-        return (x.detach().numpy() if is_numpy else x), f, None
+        return (x.detach().numpy() if is_numpy else x), f, None, None
     for _ in range(levels):
         sharp = refine_sharp(tags)
         x = apply_sparse(SparseMatrix(sharp.matrix), x)
         f, tags = sharp.faces, sharp.tags
-    return (x.detach().numpy() if is_numpy else x), f, tags
+    x_out = x.detach().numpy() if is_numpy else x
+    topo = tags.topology
+    interior = np.ones(topo.num_edges, dtype=bool)
+    interior[topo.halfedge_edge[topo.twin < 0]] = False
+    sharp_edges = np.flatnonzero(interior & (tags.edge > 0))
+    sharp_vertices = np.flatnonzero(tags.vertex > 0)
+    out_creases = (
+        (topo.edges[sharp_edges].copy(), tags.edge[sharp_edges].copy())
+        if sharp_edges.size
+        else None
+    )
+    out_corners = (
+        (sharp_vertices, tags.vertex[sharp_vertices].copy()) if sharp_vertices.size else None
+    )
+    return x_out, f, out_creases, out_corners
