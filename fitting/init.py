@@ -73,6 +73,7 @@ from loopdiff import MeshTopology, TopologyError
 from loopdiff.topology import as_faces
 
 from .flips import equalize_valence
+from .outliers import describe_far, far_points
 
 __all__ = ["initial_mesh", "mesh_from_user"]
 
@@ -884,7 +885,9 @@ def initial_mesh(
     Warns:
         RuntimeWarning: when the points enclose no cavity and are meshed as a thin closed
             object, or when the mesh's topology differs from that of the hole-bridging closing
-            (a small handle, or a tunnel through sparse data).
+            (a small handle, or a tunnel through sparse data), and when some points lie far
+            outside the rest (:func:`fitting.outliers.far_points`: small clumps more than half
+            the data's size away), which are left out so that they do not set the voxel size.
 
     Timing: about 3-4 s for the 362,272 points of the bunny scan at 2000 faces on 2 CPU cores,
     16 s at 20,000 faces.
@@ -898,6 +901,10 @@ def initial_mesh(
     if surface not in SURFACES:
         raise ValueError(f"surface must be one of {SURFACES}, got {surface!r}")
     rng = np.random.default_rng(seed)
+    far = far_points(pts)
+    if far.any():
+        warnings.warn(describe_far(pts, far) + ": left out", RuntimeWarning, stacklevel=2)
+        pts = pts[~far]
 
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     diag = float(np.linalg.norm(hi - lo))

@@ -35,8 +35,9 @@ from loopdiff import LoopSurface
 
 from .lm import load_solver, solve_lm
 from .objective import FitWeights, basis_width, build_terms, laplacian_rows, thin_plate_rows
+from .outliers import data_diagonal, far_points
 from .projection import FootPoints, foot_points
-from .scans import bounding_box_diagonal, check_points
+from .scans import check_points
 
 __all__ = ["FitResult", "fit_points"]
 
@@ -71,11 +72,14 @@ class FitResult:
         history: one dict per control mesh (the initial one, then one per solve):
             ``iteration`` (solves so far), ``seconds`` (when it was produced), ``loss`` (of the
             solve that produced it), ``rms``, ``rms_trimmed`` (closest 99 % of the points) and
-            ``max`` distances relative to the bounding-box diagonal, on the fitting subset, and
+            ``max`` distances relative to the data's diagonal (the bounding box of the points
+            without far outliers, :func:`fitting.outliers.data_diagonal`), on the fitting
+            subset, and
             ``point_weight`` (the point-to-point weight of that solve; see ``adaptive_damping``).
-        metrics: final metrics on *all* points: ``rms, mean, max, p95, p99`` (relative), the
-            diagonal, counts, time, status (``"converged"``, ``"iterations"``, ``"time"``,
-            ``"interrupted"``).
+        metrics: final metrics on *all* points, far outliers included: ``rms, mean, max, p95,
+            p99`` (relative), the diagonal, counts (``far_points``: how many lie far outside
+            the rest, :func:`fitting.outliers.far_points`), time, status (``"converged"``,
+            ``"iterations"``, ``"time"``, ``"interrupted"``).
         method: the solver used.
         distances: ``(N,)`` final point-to-limit-surface distances of all points.
         creases: ``(edges (K, 2), sharpness (K,))`` of the control mesh, or None (smooth).
@@ -201,7 +205,8 @@ def fit_points(
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     _subset_size(sample, 1)  # a bad value fails before the initial mesh is built
     pts = check_points(points)
-    diag = bounding_box_diagonal(pts)
+    far = far_points(pts)  # stray clumps far away must not set the scale (fitting.outliers)
+    diag = data_diagonal(pts, far)
     if diag <= 0:
         raise ValueError("points are all identical: there is no surface to fit")
     weights = weights or FitWeights()
@@ -230,7 +235,10 @@ def fit_points(
         sharp = _creases(_renumbered(creases, init, v0), v0, f0)
     surf = LoopSurface(f0, num_vertices=len(v0), creases=sharp)
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
-    subset = _fit_subset(pts, _subset_size(sample, len(f0)), seed)
+    # Far points are measured in the final metrics but not fitted: their robust weight is ~0
+    # anyway, and in the subset's RMS they would swamp the convergence test and the choice
+    # of the best iterate.
+    subset = _fit_subset(pts[~far], _subset_size(sample, len(f0)), seed)
     sub_t = torch.from_numpy(subset)
     tree = cKDTree(subset)
     smooth = thin_plate_rows(surf) if weights.thin_plate else None
@@ -334,6 +342,7 @@ def fit_points(
         "p99": float(np.percentile(dist, 99) / diag),
         "diagonal": diag,
         "points": len(pts),
+        "far_points": int(far.sum()),
         "fit_points": len(subset),
         "control_vertices": len(x_best),
         "control_faces": len(f0),
@@ -399,8 +408,8 @@ def _fit_coarse_to_fine(
     # draws the same subset.
     sample = _subset_size(options["sample"], len(f) * 4**levels)
     options = {**options, "sample": sample}
-    subset = _fit_subset(pts, sample, seed)  # the subset the last stage's fit_points draws
-    ratio = bounding_box_diagonal(subset) / bounding_box_diagonal(pts)
+    subset = _fit_subset(pts[~far_points(pts)], sample, seed)  # as the last stage draws it
+    ratio = data_diagonal(subset) / data_diagonal(pts)
     t0 = time.perf_counter()
     history: list[dict[str, float]] = []
     stages = []
