@@ -18,7 +18,14 @@ from .objective import FitWeights
 from .points import FitResult, fit_points
 from .projection import FootPoints, foot_points
 from .raster import SoftSilhouetteRenderer, hard_silhouettes, iou, soft_silhouettes
-from .scans import estimate_normals, load_points, load_registered, load_scan, voxel_downsample
+from .scans import (
+    estimate_normals,
+    load_points,
+    load_registered,
+    load_scan,
+    sample_mesh_surface,
+    voxel_downsample,
+)
 from .silhouettes import SilhouetteResult, SilhouetteWeights, fit_silhouettes, load_masks
 from .synthetic import SyntheticScan, synthetic_scan
 
@@ -46,6 +53,7 @@ __all__ = [
     "look_at",
     "pinhole_cameras",
     "project",
+    "sample_mesh_surface",
     "save_cameras",
     "soft_silhouettes",
     "synthetic_scan",

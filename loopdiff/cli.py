@@ -612,7 +612,9 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     if args.conf is not None:
         _existing(args.conf, ".conf file")
     try:
-        points = fitting.load_scan(args.scans or None, conf=args.conf)
+        points = fitting.load_scan(
+            args.scans or None, conf=args.conf, mesh_samples=args.mesh_samples, seed=args.seed
+        )
     except (ValueError, OSError) as exc:
         raise InputError(source, _problem(source, exc)) from exc
     out.detail(f"loaded {len(points)} points from {source}")
@@ -1036,6 +1038,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("scans", nargs="*", metavar="SCAN", help="point files")
     p.add_argument("--conf", metavar="FILE", help="Stanford .conf file (instead of SCAN files)")
+    p.add_argument(
+        "--mesh-samples",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also fit N area-uniform samples of the faces of every SCAN file that is a mesh "
+        "(0: its vertices only; a mesh's vertices can sample its surface very unevenly)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--init", metavar="MESH", help="initial control mesh (default: built)")
     g.add_argument(

@@ -583,6 +583,32 @@ def test_fit_points_fixed_damping_reaches_fit_points(ico: Path, monkeypatch) -> 
     assert seen == [True, False]
 
 
+def test_fit_points_mesh_samples(ico: Path, monkeypatch, capsys) -> None:
+    # --mesh-samples adds area samples of a mesh file's faces to its vertices (in-process,
+    # with a fake fit_points, as above); a point file has no faces to sample: exit 2.
+    import fitting
+
+    seen = []
+
+    def fake(points, **kwargs):
+        seen.append(len(points))
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(fitting, "fit_points", fake)
+    from loopdiff.cli import main
+
+    out = str(ico.parent / "o")
+    v, _ = loopdiff.load_mesh(ico)
+    assert main(["fit-points", str(ico), "-o", out]) == 2
+    assert main(["fit-points", str(ico), "--mesh-samples", "500", "-o", out]) == 2
+    assert seen == [len(v), len(v) + 500]
+    np.savetxt(ico.parent / "few.xyz", np.random.default_rng(1).normal(size=(50, 3)))
+    capsys.readouterr()
+    assert main(["fit-points", str(ico.parent / "few.xyz"), "--mesh-samples", "5", "-o", out]) == 2
+    assert "no file has faces" in capsys.readouterr().err
+    assert len(seen) == 2
+
+
 def test_fit_points_surface_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # A plane of points: --surface closed refuses it with the initial mesh's reason (exit 2);
     # the default reaches fit_points as "auto" (checked in-process by a fake, as above).

@@ -26,6 +26,7 @@ from fitting.scans import (
     load_registered,
     load_scan,
     read_stanford_conf,
+    sample_mesh_surface,
     voxel_downsample,
 )
 
@@ -307,6 +308,33 @@ def test_load_scan_front_end(tmp_path):
         load_scan([a], conf=conf)
     with pytest.raises(ValueError, match="no point file"):
         load_scan([])
+
+
+def test_mesh_surface_samples(tmp_path):
+    mesh = trimesh.creation.box(extents=(2.0, 1.0, 0.5))  # 8 vertices, all at corners
+    path = tmp_path / "box.obj"
+    mesh.export(path)
+    pts = sample_mesh_surface(path, 4000, seed=3)
+    assert pts.shape == (4000, 3)
+    np.testing.assert_array_equal(pts, sample_mesh_surface(path, 4000, seed=3))
+    half = np.array([1.0, 0.5, 0.25])
+    on_face = np.isclose(np.abs(pts), half, atol=1e-9).any(axis=1)
+    assert on_face.all() and (np.abs(pts) <= half + 1e-9).all()
+    # area-uniform: the two 2 x 1 faces hold 2 / 3.5 of the area
+    top = np.isclose(np.abs(pts[:, 2]), 0.25).mean()
+    assert abs(top - 2.0 / 3.5) < 0.03
+    both = load_scan(path, mesh_samples=100, seed=3)
+    assert both.shape == (108, 3)
+    np.testing.assert_array_equal(both[:8], load_points(path))
+    cloud_path = tmp_path / "c.xyz"
+    np.savetxt(cloud_path, pts[:20])
+    assert load_scan([cloud_path, path], mesh_samples=5).shape == (20 + 8 + 5, 3)
+    with pytest.raises(ValueError, match="no file has faces"):
+        load_scan(cloud_path, mesh_samples=5)
+    with pytest.raises(ValueError, match="has no faces"):
+        sample_mesh_surface(cloud_path, 5)
+    with pytest.raises(ValueError, match="mesh_samples must be >= 0"):
+        load_scan(path, mesh_samples=-1)
 
 
 @pytest.mark.parametrize(
