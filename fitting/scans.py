@@ -7,8 +7,8 @@ Readers
     with or without faces), OBJ, OFF, STL and the text formats XYZ / TXT / CSV / PTS.
     :func:`read_stanford_conf` parses a Stanford ``.conf`` file (the poses of the scans of the
     Stanford 3D Scanning Repository) and :func:`load_registered` loads every scan it names and moves
-    it to world coordinates.  :func:`load_scan` is the one-call front end used by the CLI; it can add
-    area-uniform samples of the faces of mesh files (:func:`sample_mesh_surface`).
+    it to world coordinates.  :func:`load_scan` is the one-call front end used by the CLI; it
+    can add area-uniform samples of the faces of mesh files (:func:`sample_mesh_surface`).
 
 Processing
     :func:`voxel_downsample` (one centroid per occupied voxel), :func:`estimate_normals` (PCA
