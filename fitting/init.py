@@ -103,6 +103,11 @@ _FACE_TOLERANCE = 0.05
 _TOPOLOGY_RETRIES = ((1.0, 0.0), (1.0, 0.37), (1.3, 0.0), (1.3, 0.61))
 #: Largest fine grid (voxels); a few float64 arrays of this size are alive at once.
 _MAX_VOXELS = 3e7
+#: Finer grids tried (each half the last) for a closed object too thin for the default one,
+#: down to this many point spacings: a rod of radius 0.05 and length 10 (60k points, spacing
+#: 0.007) has no inside at the default 0.067 and is meshed at a quarter of it.
+_THIN_RETRIES = 3
+_THIN_MIN_SPACINGS = 1.0
 #: Fraction of the points that should lie within 3 voxels of the initial mesh; fewer warns
 #: (outliers and bridged holes leave a few percent out: 5 % uniform outliers around a sphere
 #: leave 3 %, the bunny scan 0 %; Sutherland's beetle, 33 separate parts, leaves most out).
@@ -851,7 +856,9 @@ def initial_mesh(
     Points that enclose no volume even with holes bridged (a single range scan, a terrain, a
     plane) get an open mesh instead (:mod:`fitting.sheet`): one side of the thin shell around
     them, its boundary near the data's, its holes up to ``closing`` (default an eighth of the
-    diagonal) bridged.
+    diagonal) bridged.  Points that enclose nothing at the default resolution and do not look
+    like a sheet either (a closed rod thinner than about two voxels) are meshed closed on a
+    grid up to 8 times finer (:data:`_THIN_RETRIES`), down to the point spacing.
 
     Args:
         points: ``(N, 3)`` scan points (at least 10; NumPy array, sequence or torch tensor).
@@ -965,8 +972,9 @@ def initial_mesh(
         )
         return results[0]
 
-    h_sheet = h
-    try:
+    def closed_surface(h: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """``(verts, tris, rs, h)`` of the closed surface, the grid refined until it has
+        enough faces; _NoVolumeError where the points enclose nothing at this resolution."""
         for _pass in range(3):
             verts, tris, rs = fine_surface(h)
             if not hollow:
@@ -982,17 +990,55 @@ def initial_mesh(
             if _voxels(lo, hi, finer) > _MAX_VOXELS:
                 break
             h = finer
-    except _NoVolumeError:
-        if surface == "closed":
-            raise
-        warnings.warn(
-            "the points enclose no volume even with holes bridged: meshed as an open surface "
-            "(surface='closed' refuses instead)",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        # The grid before any refinement for the closed surface.
-        return _finish(*sheet(h_sheet), pts, h_sheet, rng, closed=False)
+        return verts, tris, rs, h
+
+    def thin_closed_surface(h: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+        """The closed surface on finer grids, for a closed object thinner than about two
+        voxels (a rod: its closing vanishes at the default resolution), or None.  Tried only
+        where neither a closed nor an open surface works at ``h``: a sheet's sliver, resolved
+        finely, would pass the volume test by its noise."""
+        if h_user is not None:
+            return None
+        for _ in range(_THIN_RETRIES):
+            h = 0.5 * h
+            if h < _THIN_MIN_SPACINGS * spacing or _voxels(lo, hi, h) > _MAX_VOXELS:
+                return None
+            try:
+                verts, tris, rs, h = closed_surface(h)
+            except _NoVolumeError:
+                continue
+            # Open parts that merely enclose a sliver somewhere (the beetle's 33 panels) give
+            # a small closed surface far from most points: not a thin object.
+            if len(tris) >= target and _coverage(verts, tris, pts, 3.0 * h, rng) >= _MIN_COVERAGE:
+                return verts, tris, rs, h
+            return None
+        return None
+
+    h_sheet = h
+    try:
+        verts, tris, rs, h = closed_surface(h)
+    except _NoVolumeError as no_volume:
+        not_sheet: ValueError | None = None
+        try:
+            # The grid before any refinement for the closed surface.
+            open_mesh = sheet(h_sheet)
+        except ValueError as exc:
+            not_sheet = exc
+        if not_sheet is None and surface != "closed":
+            warnings.warn(
+                "the points enclose no volume even with holes bridged: meshed as an open "
+                "surface (surface='closed' refuses instead)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            return _finish(*open_mesh, pts, h_sheet, rng, closed=False)
+        # Nothing enclosed at this resolution, and no sheet (or none wanted): maybe a closed
+        # object too thin for the grid (a rod; with surface="closed" also a coin).
+        thin = thin_closed_surface(h_sheet)
+        if thin is None:
+            chosen = not_sheet if not_sheet is not None and surface != "closed" else no_volume
+            raise chosen from None
+        verts, tris, rs, h = thin
     if not hollow:
         warnings.warn(
             "the points enclose no cavity even with holes bridged up to "

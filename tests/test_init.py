@@ -147,6 +147,21 @@ def test_thin_closed_object_without_a_cavity():
     assert trimesh.Trimesh(v, f, process=False).volume == pytest.approx(0.06, rel=0.1)
 
 
+@pytest.mark.parametrize("surface", ["auto", "closed"])
+def test_a_rod_thinner_than_the_voxels_is_meshed_closed_on_a_finer_grid(surface):
+    # Radius 0.05, length 10: at the default voxel size (0.067) the rod's closing vanishes and
+    # its shell is no sheet either; a finer grid resolves it.
+    rod = trimesh.creation.cylinder(radius=0.05, height=10.0, sections=64)
+    pts = np.asarray(trimesh.sample.sample_surface(rod, 20_000, seed=3)[0])
+    with pytest.warns(RuntimeWarning, match="thin closed object"):
+        v, f = initial_mesh(pts, 1000, surface=surface)
+    check_closed_mesh(v, f, euler=2)
+    radial = np.linalg.norm(v[:, :2], axis=1)
+    assert np.abs(v[:, 2]).max() < 5.05 and radial.max() < 0.07
+    volume = trimesh.Trimesh(v, f, process=False).volume
+    assert volume == pytest.approx(np.pi * 0.05**2 * 10, rel=0.2)
+
+
 def test_is_deterministic():
     pts = sphere_points(3000, np.random.default_rng(7))
     a = initial_mesh(pts, 400, seed=3, resolution=0.05)
