@@ -52,7 +52,18 @@ __all__ = [
 PathLike = str | os.PathLike[str]
 
 #: File extensions :func:`load_points` reads (lower case, with the dot).
-POINT_FORMATS: tuple[str, ...] = (".ply", ".obj", ".off", ".stl", ".xyz", ".txt", ".csv", ".pts")
+POINT_FORMATS: tuple[str, ...] = (
+    ".ply",
+    ".obj",
+    ".off",
+    ".stl",
+    ".xyz",
+    ".txt",
+    ".csv",
+    ".pts",
+    ".npy",
+    ".npz",
+)
 _TEXT_FORMATS = (".xyz", ".txt", ".csv", ".pts")
 
 
@@ -140,6 +151,8 @@ def load_points(path: PathLike) -> np.ndarray:
       (trimesh would split vertices at texture seams and drop unused ones).
     - ``.off``, ``.stl``: via trimesh.  STL stores each triangle's corners separately; exact
       duplicates are merged (first occurrence kept, file order otherwise).
+    - ``.npy``: an ``(N, >= 3)`` numeric array (first three columns); ``.npz``: its
+      ``points`` array (else ``vertices``, else its only one).  Nothing is unpickled.
     - ``.xyz``, ``.txt``, ``.csv``, ``.pts``: one point per line, columns separated by whitespace
       and/or commas; the first three columns are ``x y z`` and further columns (intensity, colour,
       normals) are ignored.  Blank lines and lines starting with ``#`` are skipped, and so is one
@@ -178,6 +191,8 @@ def load_points(path: PathLike) -> np.ndarray:
             pts = _unique_rows_in_order(_load_with_trimesh(path, "stl"))
         elif ext == ".off":
             pts = _load_with_trimesh(path, "off")
+        elif ext in (".npy", ".npz"):
+            pts = _read_numpy_points(path)
         else:
             import trimesh
 
@@ -201,6 +216,26 @@ def load_points(path: PathLike) -> np.ndarray:
             f"{int(np.flatnonzero(bad)[0])}"
         )
     return np.ascontiguousarray(pts)
+
+
+def _read_numpy_points(path: Path) -> np.ndarray:
+    """The first three columns of the ``(N, >= 3)`` array of a ``.npy`` file, or of a ``.npz``
+    file's ``points`` (else ``vertices``, else its only) array; never unpickles."""
+    try:
+        if path.suffix.lower() == ".npy":
+            arr = np.load(path, allow_pickle=False)
+        else:
+            with np.load(path, allow_pickle=False) as z:
+                names = list(z.files)
+                key = next((k for k in ("points", "vertices") if k in names), None)
+                if key is None and len(names) != 1:
+                    raise ValueError(f"holds arrays {names}; name the points 'points'")
+                arr = z[key or names[0]]
+    except ValueError as exc:  # numpy's own (object arrays, a bad header) or the above
+        raise ValueError(f"{path}: {exc}") from exc
+    if arr.ndim != 2 or arr.shape[1] < 3 or not np.issubdtype(arr.dtype, np.number):
+        raise ValueError(f"{path}: expected a numeric (N, 3) array, got {arr.dtype} {arr.shape}")
+    return np.asarray(arr[:, :3], dtype=np.float64)
 
 
 def _load_with_trimesh(path: Path, file_type: str) -> np.ndarray:

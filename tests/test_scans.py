@@ -310,6 +310,25 @@ def test_load_scan_front_end(tmp_path):
         load_scan([])
 
 
+def test_numpy_point_files(tmp_path):
+    pts = np.random.default_rng(4).normal(size=(50, 6))
+    np.save(tmp_path / "a.npy", pts)
+    np.testing.assert_array_equal(load_points(tmp_path / "a.npy"), pts[:, :3])
+    np.savez(tmp_path / "b.npz", points=pts[:, :3], colours=pts[:, 3:])
+    np.testing.assert_array_equal(load_points(tmp_path / "b.npz"), pts[:, :3])
+    np.savez(tmp_path / "c.npz", pts[:, :4])
+    np.testing.assert_array_equal(load_points(tmp_path / "c.npz"), pts[:, :3])
+    np.savez(tmp_path / "d.npz", a=pts, b=pts)
+    with pytest.raises(ValueError, match="name the points 'points'"):
+        load_points(tmp_path / "d.npz")
+    np.save(tmp_path / "e.npy", pts[:, :2])
+    with pytest.raises(ValueError, match=r"e.npy: expected a numeric \(N, 3\) array"):
+        load_points(tmp_path / "e.npy")
+    np.save(tmp_path / "f.npy", np.array([{"x": 1}], dtype=object))
+    with pytest.raises(ValueError, match=r"f\.npy: Object arrays"):  # no unpickling
+        load_points(tmp_path / "f.npy")
+
+
 def test_mesh_surface_samples(tmp_path):
     mesh = trimesh.creation.box(extents=(2.0, 1.0, 0.5))  # 8 vertices, all at corners
     path = tmp_path / "box.obj"
