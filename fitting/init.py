@@ -638,8 +638,9 @@ def _quadric_collapse(
     of the loop.  The closed link condition then covers boundaries too: a boundary edge may
     collapse (its two neighbours are the face's third vertex and the virtual one), an inner
     edge between two boundary vertices may not (three common neighbours: it would pinch the
-    mesh into a bow-tie).  The virtual vertices and faces take no part in costs or turn-over
-    tests and are dropped at the end.  A plane through each boundary edge, perpendicular to
+    mesh into a bow-tie); neither may an edge between vertices of two different loops, which
+    the link condition lets through (each loop has its own virtual vertex).  The virtual
+    vertices and faces take no part in costs or turn-over tests and are dropped at the end.  A plane through each boundary edge, perpendicular to
     its face, is added to the quadrics of its ends (Garland & Heckbert's boundary constraint,
     weighted by the edge's squared length), so that the boundary keeps its place and shape.
     """
@@ -739,6 +740,12 @@ def _quadric_collapse(
         if b not in na or len(common) != 2 or len(shared) != 2:
             continue
         if any(len(neighbours(c)) <= 3 for c in common) or len(na | nb) - 2 < 3:
+            continue
+        loops_a = {c for c in na if is_virtual[c]}
+        loops_b = {c for c in nb if is_virtual[c]}
+        if loops_a and loops_b and not loops_a & loops_b:
+            # Boundary vertices of two different loops: the link condition holds (each loop
+            # has its own virtual vertex), but the collapse would join the loops at a bow-tie.
             continue
         x = best(np.array([a]), np.array([b]))[1][0]
         ring = np.array(sorted(f for f in (vfaces[a] | vfaces[b]) - shared if not virtual_face[f]))

@@ -187,6 +187,28 @@ def test_careful_decimator_keeps_topology():
     check_closed_mesh(v, f, euler=0)
 
 
+def test_careful_decimator_does_not_join_two_boundary_loops():
+    # A thin annulus (one ring of faces between its two boundary loops): every inner edge
+    # joins a vertex of one loop to one of the other.  Collapsing such an edge passes the link
+    # condition of the virtual-vertex closing but pinches the loops together into a bow-tie
+    # (the beetle's vertices at 1,000 faces failed so).
+    from fitting.sheet import boundary_loops
+
+    n = 40
+    angle = 2 * np.pi * np.arange(n) / n
+    ring = np.c_[np.cos(angle), np.sin(angle), np.zeros(n)]
+    v0 = np.concatenate([ring, 1.1 * ring])
+    f0 = np.concatenate(
+        [
+            np.c_[np.arange(n), (np.arange(n) + 1) % n, n + np.arange(n)],
+            np.c_[(np.arange(n) + 1) % n, n + (np.arange(n) + 1) % n, n + np.arange(n)],
+        ]
+    ).astype(np.int64)
+    v, f = _quadric_collapse(v0, f0, 2)  # as far as it goes
+    MeshTopology.from_faces(f, len(v), allow_boundary=True)  # no bow-tie
+    assert len(boundary_loops(f)) == 2 and len(f) < len(f0) / 4
+
+
 # ------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize(
     ("points", "match"),
