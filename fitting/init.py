@@ -640,9 +640,10 @@ def _quadric_collapse(
     edge between two boundary vertices may not (three common neighbours: it would pinch the
     mesh into a bow-tie); neither may an edge between vertices of two different loops, which
     the link condition lets through (each loop has its own virtual vertex).  The virtual
-    vertices and faces take no part in costs or turn-over tests and are dropped at the end.  A plane through each boundary edge, perpendicular to
-    its face, is added to the quadrics of its ends (Garland & Heckbert's boundary constraint,
-    weighted by the edge's squared length), so that the boundary keeps its place and shape.
+    vertices and faces take no part in costs or turn-over tests and are dropped at the end.
+    A plane through each boundary edge, perpendicular to its face, is added to the quadrics of
+    its ends (Garland & Heckbert's boundary constraint, weighted by the edge's squared length),
+    so that the boundary keeps its place and shape.
     """
     import heapq
 
