@@ -9,6 +9,7 @@ basis through autograd.  dtype and device follow the ``vertices`` argument.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, fields
 
@@ -301,7 +302,13 @@ class LoopSurface(nn.Module):
             device=dev,
             check_invariants=False,
         )
-        return torch.sparse.mm(w_aug, fold_t).coalesce()
+        with warnings.catch_warnings():
+            # torch multiplies two COO matrices through CSR and announces that CSR support is
+            # in beta each time: a notice about torch's internals, not about this call.
+            warnings.filterwarnings(
+                "ignore", message="Sparse CSR tensor support", category=UserWarning
+            )
+            return torch.sparse.mm(w_aug, fold_t).coalesce()
 
     def basis_map(
         self, face: torch.Tensor, uv: torch.Tensor, derivative: str = "position"
