@@ -23,6 +23,7 @@ import json
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,7 +80,7 @@ class FitResult:
         metrics: final metrics on *all* points, far outliers included: ``rms, mean, max, p95,
             p99`` (relative), the diagonal, counts (``far_points``: how many lie far outside
             the rest, :func:`fitting.outliers.far_points`), time, status (``"converged"``,
-            ``"iterations"``, ``"time"``, ``"interrupted"``).
+            ``"iterations"``, ``"time"``, ``"interrupted"``, ``"stopped"`` by ``callback``).
         method: the solver used.
         distances: ``(N,)`` final point-to-limit-surface distances of all points.
         creases: ``(edges (K, 2), sharpness (K,))`` of the control mesh, or None (smooth).
@@ -118,6 +119,7 @@ def fit_points(
     adaptive_damping: bool = True,
     creases: float | tuple[object, object] | None = None,
     surface: str = "auto",
+    callback: Callable[[dict[str, float], np.ndarray], object] | None = None,
 ) -> FitResult:
     """Fit the limit surface of a Loop control mesh to ``points``.
 
@@ -170,6 +172,13 @@ def fit_points(
         surface: the automatic initial mesh: ``"auto"`` (closed where the points enclose a
             volume, else open: a single range scan, a terrain), ``"closed"`` or ``"open"``
             (:func:`fitting.init.initial_mesh`).  Ignored with ``init`` or ``resume``.
+        callback: called as ``callback(entry, vertices)`` for every control mesh the fit
+            produces (the initial one, then one per outer iteration), after its checkpoint is
+            written: ``entry`` is a copy of its :attr:`FitResult.history` entry, ``vertices``
+            a ``(V, 3)`` copy of its control points.  A true return value stops the fit
+            (status ``"stopped"``; the final metrics as always).  For logging, plotting or a
+            stopping rule of one's own; with ``coarse_to_fine`` every stage calls it with its
+            own iterations (from 0) and meshes, and a stop ends the fit in that stage.
 
     Returns:
         :class:`FitResult`.
@@ -198,6 +207,7 @@ def fit_points(
                 "write_outputs": write_outputs,
                 "adaptive_damping": adaptive_damping,
                 "surface": surface,
+                "callback": callback,
                 "creases": creases,
             },
         )
@@ -289,6 +299,9 @@ def fit_points(
                     bar.update(1)
                 if outdir is not None:
                     _checkpoint(Path(outdir), best[1], f0, history, sharp)
+                if callback is not None and callback(dict(history[-1]), x.detach().numpy().copy()):
+                    status = "stopped"
+                    break
             if it >= iterations:
                 break
             if _converged([h["rms"] for h in history], tolerance, patience=2 if adapt else 1):
@@ -449,7 +462,7 @@ def _fit_coarse_to_fine(
                 "status": res.metrics["status"],
             }
         )
-        if res.metrics["status"] in ("interrupted", "time") or last:
+        if res.metrics["status"] in ("interrupted", "time", "stopped") or last:
             break
         # With the creases' rules, so that the subdivided mesh has the fitted limit surface.
         v, f, sharp, _ = loopdiff.subdivide_tagged(res.vertices, res.faces, 1, creases=sharp)

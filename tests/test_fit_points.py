@@ -126,6 +126,37 @@ def test_seed_makes_runs_reproducible(truth):
     assert np.array_equal(a.vertices, b.vertices)
 
 
+def test_callback_sees_every_mesh_and_can_stop_the_fit(truth):
+    _, f, pts, start, _, _ = truth
+    seen = []
+
+    def watch(entry, vertices):
+        seen.append((entry["iteration"], entry["rms"], vertices))
+        return entry["iteration"] >= 2
+
+    res = fitting.fit_points(
+        pts, init=(start, f), method="adam", iterations=6, sample=None, callback=watch
+    )
+    assert [s[0] for s in seen] == [0, 1, 2]
+    assert res.metrics["status"] == "stopped" and res.metrics["iterations"] == 2
+    assert [s[1] for s in seen] == [h["rms"] for h in res.history]
+    np.testing.assert_array_equal(seen[0][2], start)  # the initial control mesh
+    assert seen[2][2].shape == start.shape and not np.array_equal(seen[2][2], start)
+    # a stop in a coarse stage of coarse to fine ends the whole fit there
+    stages = []
+    res = fitting.fit_points(
+        pts,
+        init=(start, f),
+        method="adam",
+        iterations=2,
+        sample=None,
+        coarse_to_fine=1,
+        callback=lambda e, v: stages.append(len(v)) or len(stages) == 2,
+    )
+    assert res.metrics["status"] == "stopped" and stages == [len(start)] * 2
+    assert len(res.faces) == len(f)
+
+
 def test_auto_sample_grows_with_the_control_mesh(truth, monkeypatch):
     # Scaled down: at least 600 points, 12 per face; the 80-face truth mesh needs 960 of 1,500.
     _, f, pts, start, _, _ = truth
