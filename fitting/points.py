@@ -75,8 +75,8 @@ class FitResult:
             solve that produced it), ``rms``, ``rms_trimmed`` (closest 99 % of the points) and
             ``max`` distances relative to the data's diagonal (the bounding box of the points
             without far outliers, :func:`fitting.outliers.data_diagonal`), on the fitting
-            subset, and
-            ``point_weight`` (the point-to-point weight of that solve; see ``adaptive_damping``).
+            subset, and ``point_weight`` (the point-to-point weight of that solve; see
+            ``adaptive_damping``).
         metrics: final metrics on *all* points, far outliers included: ``rms, mean, max, p95,
             p99`` (relative), the diagonal, counts (``far_points``: how many lie far outside
             the rest, :func:`fitting.outliers.far_points`), time, status (``"converged"``,

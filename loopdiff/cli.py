@@ -654,7 +654,9 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         f"diagonal {diag:.4g}), max {float(m['max']):.3e}, p95 {float(m['p95']):.3e}"
     )
     out.say(
-        f"{m['points']} points ({m['fit_points']} fitted), control mesh "
+        f"{m['points']} points ({m['fit_points']} fitted"
+        + (f"; {m['far_points']} far outliers measured, not fitted" if m.get("far_points") else "")
+        + "), control mesh "
         f"{m['control_vertices']} vertices / {m['control_faces']} faces"
         + (f", {m['creases']} crease edges" if m.get("creases") else "")
         + f", {float(m['seconds']):.1f} s"

@@ -609,6 +609,21 @@ def test_fit_points_mesh_samples(ico: Path, monkeypatch, capsys) -> None:
     assert len(seen) == 2
 
 
+def test_fit_points_reports_far_outliers(tmp_path: Path, capsys) -> None:
+    rng = np.random.default_rng(5)
+    sphere = rng.normal(size=(3000, 3))
+    sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
+    far = rng.normal(size=(20, 3))
+    far *= 8.0 / np.linalg.norm(far, axis=1, keepdims=True)
+    np.savetxt(tmp_path / "scan.xyz", np.vstack([sphere, far]))
+    from loopdiff.cli import main
+
+    args = ["fit-points", str(tmp_path / "scan.xyz"), "--faces", "100", "--iterations", "1"]
+    with pytest.warns(RuntimeWarning, match="20 of 3020 points lie far"):
+        assert main([*args, "--method", "adam", "-o", str(tmp_path / "fit")]) == 0
+    assert "20 far outliers measured, not fitted" in capsys.readouterr().out
+
+
 def test_fit_points_surface_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # A plane of points: --surface closed refuses it with the initial mesh's reason (exit 2);
     # the default reaches fit_points as "auto" (checked in-process by a fake, as above).
