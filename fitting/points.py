@@ -98,7 +98,7 @@ class FitResult:
 
 def fit_points(
     points: object,
-    init: tuple[np.ndarray, np.ndarray] | None = None,
+    init: object = None,
     faces: int = 2000,
     *,
     method: str = "lm",
@@ -125,8 +125,10 @@ def fit_points(
 
     Args:
         points: ``(N, 3)`` data (array or tensor); NaN/Inf or empty input raises ValueError.
-        init: the initial control mesh ``(vertices, faces)``; by default one is built from the
-            points (:func:`fitting.init.initial_mesh`) with about ``faces`` faces.
+        init: the initial control mesh: ``(vertices, faces)``, a mesh object with
+            ``vertices`` and ``faces`` (a ``trimesh.Trimesh``) or a mesh file
+            (:func:`loopdiff.load_mesh`); by default one is built from the points
+            (:func:`fitting.init.initial_mesh`) with about ``faces`` faces.
         faces: face count of the automatic initial mesh.
         method: ``"lm"`` (default), ``"adam"`` or ``"lbfgs"``.
         iterations: outer iterations (foot points + solve) at most.
@@ -215,6 +217,7 @@ def fit_points(
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     _subset_size(sample, 1)  # a bad value fails before the initial mesh is built
     pts = check_points(points)
+    init = _as_init(init)
     far = far_points(pts)  # stray clumps far away must not set the scale (fitting.outliers)
     diag = data_diagonal(pts, far)
     if diag <= 0:
@@ -387,7 +390,7 @@ def fit_points(
 
 def _fit_coarse_to_fine(
     points: object,
-    init: tuple[np.ndarray, np.ndarray] | None,
+    init: object,
     faces: int,
     levels: int,
     options: dict,
@@ -400,6 +403,7 @@ def _fit_coarse_to_fine(
     joined on one clock that starts, as in a direct fit, once the initial mesh exists.
     """
     pts = check_points(points)
+    init = _as_init(init)
     t_init = time.perf_counter()
     if init is None:
         from .init import initial_mesh
@@ -607,6 +611,23 @@ def _creases(
     edges = np.asarray(creases[0], dtype=np.int64).reshape(-1, 2)
     sharpness = np.broadcast_to(np.asarray(creases[1], dtype=np.float64), (len(edges),)).copy()
     return edges, sharpness
+
+
+def _as_init(init: object) -> tuple[np.ndarray, np.ndarray] | None:
+    """``init`` as ``(vertices, faces)`` (or None); ValueError naming what is accepted."""
+    if init is None:
+        return None
+    if isinstance(init, str | os.PathLike):
+        return loopdiff.load_mesh(init)
+    if hasattr(init, "vertices") and hasattr(init, "faces"):
+        return np.asarray(init.vertices), np.asarray(init.faces)
+    if isinstance(init, tuple | list) and len(init) == 2:
+        return init[0], init[1]
+    raise ValueError(
+        "init must be (vertices, faces), a mesh object with .vertices and .faces (e.g. a "
+        f"trimesh.Trimesh) or a mesh file; got {type(init).__name__}"
+        + (f" of length {len(init)}" if isinstance(init, tuple | list) else "")
+    )
 
 
 def _renumbered(creases: object, init: object, vertices: np.ndarray) -> object:

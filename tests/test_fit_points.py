@@ -195,6 +195,19 @@ def test_bad_points_are_rejected(bad, needle):
         fitting.fit_points(bad, init=trimesh.creation.icosphere(1).vertices)
 
 
+def test_init_may_be_a_mesh_object_or_a_file(truth, tmp_path):
+    _, f, pts, start, _, _ = truth
+    mesh = trimesh.Trimesh(start, f, process=False)
+    mesh.export(tmp_path / "start.obj")
+    ref = fitting.fit_points(pts, init=(start, f), iterations=1, sample=500, method="adam")
+    for init in (mesh, tmp_path / "start.obj", str(tmp_path / "start.obj"), [start, f]):
+        res = fitting.fit_points(pts, init=init, iterations=1, sample=500, method="adam")
+        np.testing.assert_allclose(res.vertices, ref.vertices, atol=1e-6)  # OBJ: 8 digits
+    for bad, needle in (((start, f, 3), "of length 3"), (5, "got int")):
+        with pytest.raises(ValueError, match=needle):
+            fitting.fit_points(pts, init=bad)
+
+
 def test_unknown_method_is_rejected(truth):
     _, f, pts, start, _, _ = truth
     with pytest.raises(ValueError, match="method"):
