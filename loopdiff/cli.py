@@ -618,6 +618,12 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     except (ValueError, OSError) as exc:
         raise InputError(source, _problem(source, exc)) from exc
     out.detail(f"loaded {len(points)} points from {source}")
+    if args.voxel is not None:
+        if not args.voxel > 0:
+            raise InputError(source, f"--voxel must be a positive length, got {args.voxel}")
+        loaded = len(points)
+        points = fitting.voxel_downsample(points, args.voxel)
+        out.say(f"voxel {args.voxel:g}: {loaded} points -> {len(points)} (one per voxel)")
     init = None
     if args.init is not None:
         verts, faces = _load_mesh(args.init, args.merge, out)
@@ -1047,6 +1053,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="also fit N area-uniform samples of the faces of every SCAN file that is a mesh "
         "(0: its vertices only; a mesh's vertices can sample its surface very unevenly)",
+    )
+    p.add_argument(
+        "--voxel",
+        type=float,
+        metavar="L",
+        help="replace the points of every voxel of edge L (the data's units) by their centroid "
+        "before fitting: evens out the density where several scans overlap (default: off)",
     )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--init", metavar="MESH", help="initial control mesh (default: built)")

@@ -609,6 +609,29 @@ def test_fit_points_mesh_samples(ico: Path, monkeypatch, capsys) -> None:
     assert len(seen) == 2
 
 
+def test_fit_points_voxel_downsampling(ico: Path, monkeypatch, capsys) -> None:
+    import fitting
+
+    seen = []
+
+    def fake(points, **kwargs):
+        seen.append(np.asarray(points))
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(fitting, "fit_points", fake)
+    from loopdiff.cli import main
+
+    pts = np.random.default_rng(2).uniform(0.0, 1.0, (5000, 3))
+    np.savetxt(ico.parent / "cube.xyz", pts)
+    out = str(ico.parent / "o")
+    assert main(["fit-points", str(ico.parent / "cube.xyz"), "--voxel", "0.25", "-o", out]) == 2
+    np.testing.assert_allclose(seen[0], fitting.voxel_downsample(pts, 0.25))
+    assert len(seen[0]) == 64 and "5000 points -> 64" in capsys.readouterr().out
+    assert main(["fit-points", str(ico.parent / "cube.xyz"), "--voxel", "0", "-o", out]) == 2
+    assert "--voxel must be a positive length" in capsys.readouterr().err
+    assert len(seen) == 1
+
+
 def test_fit_points_reports_far_outliers(tmp_path: Path, capsys) -> None:
     rng = np.random.default_rng(5)
     sphere = rng.normal(size=(3000, 3))
