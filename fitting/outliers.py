@@ -55,8 +55,8 @@ def far_points(points: np.ndarray) -> np.ndarray:
         return np.zeros(n, dtype=bool)
     cell = _CELL * size
     # Cell coordinates relative to the bulk box, so they stay small near the data; far points
-    # can have large ones, which int64 holds up to ~1e18 cells away.
-    ijk = np.floor((pts - lo) / cell).astype(np.int64)
+    # can have large ones, clipped to what int64 holds (beyond ~1e18 cells all are far anyway).
+    ijk = np.floor(np.clip((pts - lo) / cell, -(2.0**60), 2.0**60)).astype(np.int64)
     cells, of_point = _unique_cells(ijk)
     if len(cells) == 1:
         return np.zeros(n, dtype=bool)

@@ -58,6 +58,12 @@ def test_what_is_data_or_near_is_kept(case):
     assert not far_points(np.vstack([sphere, extra])).any()
 
 
+def test_absurdly_far_points_are_far():
+    pts = np.vstack([_sphere(), [[1e25, 0.0, 0.0], [0.0, -1e300, 0.0]]])
+    far = far_points(pts)
+    assert far[-2:].all() and not far[:-2].any()
+
+
 def test_data_diagonal_ignores_far_points():
     sphere = _sphere()
     clean = data_diagonal(sphere)
