@@ -227,9 +227,11 @@ def fit_points(
     history: list[dict[str, float]] = []
     start_iter = 0
     sharp: tuple[np.ndarray, np.ndarray] | None = None
+    moments: dict[str, np.ndarray] = {}
     if resume is not None:
         ck = np.load(resume)
         v0, f0 = ck["vertices"], ck["faces"]
+        moments = {k: ck[k] for k in ck.files if k.startswith("adam_")}
         history = json.loads(str(ck["history"]))
         start_iter = int(history[-1]["iteration"]) if history else 0
         if "crease_edges" in ck.files:
@@ -261,6 +263,17 @@ def fit_points(
     width = basis_width(surf)
     steps = inner_steps or {"lm": 2, "adam": 30, "lbfgs": 20}[method]
     optimizer = _torch_optimizer(method, x, diag, learning_rate, steps)
+    if (
+        isinstance(optimizer, torch.optim.Adam)
+        and moments.get("adam_exp_avg", np.zeros(0)).shape == x.shape
+    ):
+        # Adam restarted with zero moments takes sign-like first steps of the full learning
+        # rate, which undid a resumed fit's progress (tests: RMS 2.3e-4 -> 3.4e-4).
+        optimizer.state[x] = {
+            "step": torch.tensor(float(moments["adam_step"])),
+            "exp_avg": torch.from_numpy(moments["adam_exp_avg"].copy()),
+            "exp_avg_sq": torch.from_numpy(moments["adam_exp_avg_sq"].copy()),
+        }
 
     damping = weights.point
     if history and "point_weight" in history[-1]:
@@ -301,7 +314,7 @@ def fit_points(
                     bar.set_postfix(rms=f"{rms:.2e}")
                     bar.update(1)
                 if outdir is not None:
-                    _checkpoint(Path(outdir), best[1], f0, history, sharp)
+                    _checkpoint(Path(outdir), best[1], f0, history, sharp, _adam_state(optimizer))
                 if callback is not None and callback(dict(history[-1]), x.detach().numpy().copy()):
                     status = "stopped"
                     break
@@ -380,7 +393,7 @@ def fit_points(
         creases=sharp,
     )
     if outdir is not None:
-        _checkpoint(Path(outdir), x_best, f0, history, sharp)
+        _checkpoint(Path(outdir), x_best, f0, history, sharp, _adam_state(optimizer))
         if write_outputs:
             from .outputs import save_fit
 
@@ -649,18 +662,39 @@ def _renumbered(creases: object, init: object, vertices: np.ndarray) -> object:
     return new[edges], creases[1]
 
 
+def _adam_state(optimizer: object) -> dict[str, np.ndarray]:
+    """Adam's moments and step count as ``adam_*`` arrays for the checkpoint (else empty).
+
+    They belong to the latest iterate, which the checkpoint's (best) vertices are unless the
+    last step raised the RMS; moments of a neighbouring iterate still give resumed steps their
+    scale."""
+    if not isinstance(optimizer, torch.optim.Adam):
+        return {}
+    state = next(iter(optimizer.state.values()), None)
+    if not state:
+        return {}
+    return {
+        "adam_step": np.asarray(float(state["step"])),
+        "adam_exp_avg": state["exp_avg"].detach().numpy().copy(),
+        "adam_exp_avg_sq": state["exp_avg_sq"].detach().numpy().copy(),
+    }
+
+
 def _checkpoint(
     outdir: Path,
     vertices: np.ndarray,
     faces: np.ndarray,
     history: list[dict[str, float]],
     creases: tuple[np.ndarray, np.ndarray] | None = None,
+    optimizer_state: dict[str, np.ndarray] | None = None,
 ) -> None:
-    """``checkpoint.npz`` (vertices, faces, history, creases if any) written atomically."""
+    """``checkpoint.npz`` (vertices, faces, history, creases if any, Adam's moments if any)
+    written atomically."""
     outdir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".npz", dir=outdir)
     os.close(fd)
     extra = {} if creases is None else {"crease_edges": creases[0], "crease_sharpness": creases[1]}
+    extra.update(optimizer_state or {})
     try:
         np.savez(tmp, vertices=vertices, faces=faces, history=json.dumps(history), **extra)
         os.replace(tmp, outdir / "checkpoint.npz")

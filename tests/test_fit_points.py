@@ -119,6 +119,26 @@ def test_interrupt_keeps_the_best_mesh_and_resume_continues(truth, tmp_path, mon
     assert resumed.metrics["rms"] <= res.metrics["rms"] * 1.001
 
 
+@pytest.mark.parametrize("method", ["lm", "adam"])
+def test_resume_continues_the_same_fit(truth, tmp_path, method):
+    # Two iterations, then resumed to four: the same meshes as four in one go (Adam's moments
+    # travel in the checkpoint; restarted from zero they threw the resumed fit back).
+    _, f, pts, start, _, _ = truth
+    kw = {"init": (start, f), "sample": 800, "method": method, "tolerance": 0.0}
+    fitting.fit_points(pts, iterations=2, outdir=tmp_path, **kw)
+    if method == "adam":
+        assert "adam_exp_avg" in np.load(tmp_path / "checkpoint.npz").files
+    resumed = fitting.fit_points(
+        pts, iterations=4, resume=tmp_path / "checkpoint.npz", **{**kw, "init": None}
+    )
+    direct = fitting.fit_points(pts, iterations=4, **kw)
+    assert [h["iteration"] for h in resumed.history] == [0, 1, 2, 3, 4]
+    np.testing.assert_allclose(
+        [h["rms"] for h in resumed.history], [h["rms"] for h in direct.history], rtol=1e-6
+    )
+    np.testing.assert_allclose(resumed.vertices, direct.vertices, atol=1e-6)  # LSMR-level
+
+
 def test_seed_makes_runs_reproducible(truth):
     _, f, pts, start, _, _ = truth
     a = fitting.fit_points(pts, init=(start, f), iterations=2, sample=1000, seed=3)
