@@ -19,6 +19,7 @@ from a checkpoint.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import os
 import tempfile
@@ -227,11 +228,11 @@ def fit_points(
     history: list[dict[str, float]] = []
     start_iter = 0
     sharp: tuple[np.ndarray, np.ndarray] | None = None
-    moments: dict[str, np.ndarray] = {}
+    saved_state: dict[str, np.ndarray] = {}
     if resume is not None:
         ck = np.load(resume)
         v0, f0 = ck["vertices"], ck["faces"]
-        moments = {k: ck[k] for k in ck.files if k.startswith("adam_")}
+        saved_state = {k: ck[k] for k in ck.files if k.startswith(("adam_", "lbfgs_"))}
         history = json.loads(str(ck["history"]))
         start_iter = int(history[-1]["iteration"]) if history else 0
         if "crease_edges" in ck.files:
@@ -263,17 +264,7 @@ def fit_points(
     width = basis_width(surf)
     steps = inner_steps or {"lm": 2, "adam": 30, "lbfgs": 20}[method]
     optimizer = _torch_optimizer(method, x, diag, learning_rate, steps)
-    if (
-        isinstance(optimizer, torch.optim.Adam)
-        and moments.get("adam_exp_avg", np.zeros(0)).shape == x.shape
-    ):
-        # Adam restarted with zero moments takes sign-like first steps of the full learning
-        # rate, which undid a resumed fit's progress (tests: RMS 2.3e-4 -> 3.4e-4).
-        optimizer.state[x] = {
-            "step": torch.tensor(float(moments["adam_step"])),
-            "exp_avg": torch.from_numpy(moments["adam_exp_avg"].copy()),
-            "exp_avg_sq": torch.from_numpy(moments["adam_exp_avg_sq"].copy()),
-        }
+    _restore_optimizer(optimizer, x, saved_state)
 
     damping = weights.point
     if history and "point_weight" in history[-1]:
@@ -314,7 +305,9 @@ def fit_points(
                     bar.set_postfix(rms=f"{rms:.2e}")
                     bar.update(1)
                 if outdir is not None:
-                    _checkpoint(Path(outdir), best[1], f0, history, sharp, _adam_state(optimizer))
+                    _checkpoint(
+                        Path(outdir), best[1], f0, history, sharp, _optimizer_state(optimizer)
+                    )
                 if callback is not None and callback(dict(history[-1]), x.detach().numpy().copy()):
                     status = "stopped"
                     break
@@ -393,7 +386,7 @@ def fit_points(
         creases=sharp,
     )
     if outdir is not None:
-        _checkpoint(Path(outdir), x_best, f0, history, sharp, _adam_state(optimizer))
+        _checkpoint(Path(outdir), x_best, f0, history, sharp, _optimizer_state(optimizer))
         if write_outputs:
             from .outputs import save_fit
 
@@ -662,22 +655,47 @@ def _renumbered(creases: object, init: object, vertices: np.ndarray) -> object:
     return new[edges], creases[1]
 
 
-def _adam_state(optimizer: object) -> dict[str, np.ndarray]:
-    """Adam's moments and step count as ``adam_*`` arrays for the checkpoint (else empty).
+def _optimizer_state(optimizer: object) -> dict[str, np.ndarray]:
+    """A torch optimizer's state as checkpoint arrays: Adam's moments and step count
+    (``adam_*``), L-BFGS's curvature history (``lbfgs_state``: its ``state_dict`` as torch
+    serializes it, read back with ``weights_only``); empty for Gauss–Newton (stateless but
+    for the damping, which the history holds).
 
-    They belong to the latest iterate, which the checkpoint's (best) vertices are unless the
-    last step raised the RMS; moments of a neighbouring iterate still give resumed steps their
-    scale."""
-    if not isinstance(optimizer, torch.optim.Adam):
-        return {}
-    state = next(iter(optimizer.state.values()), None)
-    if not state:
-        return {}
-    return {
-        "adam_step": np.asarray(float(state["step"])),
-        "adam_exp_avg": state["exp_avg"].detach().numpy().copy(),
-        "adam_exp_avg_sq": state["exp_avg_sq"].detach().numpy().copy(),
-    }
+    The state belongs to the latest iterate, which the checkpoint's (best) vertices are unless
+    the last step raised the RMS; the state of a neighbouring iterate still gives resumed steps
+    their scale."""
+    if isinstance(optimizer, torch.optim.Adam):
+        state = next(iter(optimizer.state.values()), None)
+        if not state:
+            return {}
+        return {
+            "adam_step": np.asarray(float(state["step"])),
+            "adam_exp_avg": state["exp_avg"].detach().numpy().copy(),
+            "adam_exp_avg_sq": state["exp_avg_sq"].detach().numpy().copy(),
+        }
+    if isinstance(optimizer, torch.optim.LBFGS) and optimizer.state:
+        buf = io.BytesIO()
+        torch.save(optimizer.state_dict(), buf)
+        return {"lbfgs_state": np.frombuffer(buf.getvalue(), dtype=np.uint8)}
+    return {}
+
+
+def _restore_optimizer(optimizer: object, x: torch.Tensor, saved: dict[str, np.ndarray]) -> None:
+    """Put a checkpoint's optimizer state (:func:`_optimizer_state`) back, where it fits.
+
+    Adam restarted with zero moments takes sign-like first steps of the full learning rate,
+    which undid a resumed fit's progress (tests: RMS 2.3e-4 -> 3.4e-4 where the uninterrupted
+    fit went on to 1.4e-4)."""
+    if isinstance(optimizer, torch.optim.Adam) and "adam_exp_avg" in saved:
+        if saved["adam_exp_avg"].shape == x.shape:
+            optimizer.state[x] = {
+                "step": torch.tensor(float(saved["adam_step"])),
+                "exp_avg": torch.from_numpy(saved["adam_exp_avg"].copy()),
+                "exp_avg_sq": torch.from_numpy(saved["adam_exp_avg_sq"].copy()),
+            }
+    elif isinstance(optimizer, torch.optim.LBFGS) and "lbfgs_state" in saved:
+        state = torch.load(io.BytesIO(saved["lbfgs_state"].tobytes()), weights_only=True)
+        optimizer.load_state_dict(state)
 
 
 def _checkpoint(
@@ -688,7 +706,7 @@ def _checkpoint(
     creases: tuple[np.ndarray, np.ndarray] | None = None,
     optimizer_state: dict[str, np.ndarray] | None = None,
 ) -> None:
-    """``checkpoint.npz`` (vertices, faces, history, creases if any, Adam's moments if any)
+    """``checkpoint.npz`` (vertices, faces, history, creases and optimizer state if any)
     written atomically."""
     outdir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".npz", dir=outdir)

@@ -119,15 +119,17 @@ def test_interrupt_keeps_the_best_mesh_and_resume_continues(truth, tmp_path, mon
     assert resumed.metrics["rms"] <= res.metrics["rms"] * 1.001
 
 
-@pytest.mark.parametrize("method", ["lm", "adam"])
+@pytest.mark.parametrize("method", ["lm", "adam", "lbfgs"])
 def test_resume_continues_the_same_fit(truth, tmp_path, method):
     # Two iterations, then resumed to four: the same meshes as four in one go (Adam's moments
-    # travel in the checkpoint; restarted from zero they threw the resumed fit back).
+    # and L-BFGS's history travel in the checkpoint; Adam restarted from zero moments threw the
+    # resumed fit back).
     _, f, pts, start, _, _ = truth
     kw = {"init": (start, f), "sample": 800, "method": method, "tolerance": 0.0}
     fitting.fit_points(pts, iterations=2, outdir=tmp_path, **kw)
-    if method == "adam":
-        assert "adam_exp_avg" in np.load(tmp_path / "checkpoint.npz").files
+    key = {"lm": None, "adam": "adam_exp_avg", "lbfgs": "lbfgs_state"}[method]
+    if key is not None:
+        assert key in np.load(tmp_path / "checkpoint.npz").files
     resumed = fitting.fit_points(
         pts, iterations=4, resume=tmp_path / "checkpoint.npz", **{**kw, "init": None}
     )
