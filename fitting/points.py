@@ -431,8 +431,9 @@ def _fit_coarse_to_fine(
     # draws the same subset.
     sample = _subset_size(options["sample"], len(f) * 4**levels)
     options = {**options, "sample": sample}
-    subset = _fit_subset(pts[~far_points(pts)], sample, seed)  # as the last stage draws it
-    ratio = data_diagonal(subset) / data_diagonal(pts)
+    far = far_points(pts)
+    subset = _fit_subset(pts[~far], sample, seed)  # as the last stage draws it
+    ratio = data_diagonal(subset) / data_diagonal(pts, far)
     t0 = time.perf_counter()
     history: list[dict[str, float]] = []
     stages = []
