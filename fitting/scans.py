@@ -577,18 +577,21 @@ def sample_mesh_surface(path: PathLike, count: int, seed: int = 0) -> np.ndarray
     """
     import trimesh
 
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"mesh file not found: {path}")
+    from loopdiff import load_mesh
+
     if count < 0:
         raise ValueError(f"count must be >= 0, got {count}")
     try:
-        mesh = trimesh.load(path, process=False, force="mesh")
+        vertices, faces = load_mesh(path)
+    except FileNotFoundError:
+        raise
+    except ValueError as exc:  # load_mesh: no triangle faces
+        raise ValueError(f"{path}: has no faces to sample (a point cloud?)") from exc
     except Exception as exc:  # trimesh raises many types for unreadable files
         raise ValueError(f"{path}: cannot be read as a mesh ({exc})") from exc
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))))
-    if len(faces) == 0 or not float(mesh.area) > 0:
-        raise ValueError(f"{path}: has no faces to sample (a point cloud?)")
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    if not float(mesh.area) > 0:
+        raise ValueError(f"{path}: has no faces to sample (all of zero area)")
     if count == 0:
         return np.zeros((0, 3))
     pts, _ = trimesh.sample.sample_surface(mesh, count, seed=seed)
