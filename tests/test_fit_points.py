@@ -399,9 +399,10 @@ def test_coarse_to_fine_carries_the_creases(cube):
     on_planes = (np.abs(np.abs(ends) - 0.5) < 0.05).sum(axis=2)
     assert (on_planes >= 2).all()
     # Subdividing with the creases' rules keeps the limit surface: no jump at the stage
-    # boundary, and the refit ends far below a smooth fit's 1.1e-3.
+    # boundary, and the refit ends far below a smooth fit's 1.1e-3.  (A converged stage may
+    # wobble by rounding: one platform's coarse stage rose by 2e-7 relative in its last step.)
     rms = [h["rms"] for h in res.history]
-    assert all(b <= a * (1 + 1e-9) for a, b in itertools.pairwise(rms))
+    assert all(b <= a * (1 + 1e-6) for a, b in itertools.pairwise(rms))
     assert res.metrics["rms"] < 3e-4
 
 
