@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 __all__ = [
+    "AUTO_MESH_SAMPLES",
     "POINT_FORMATS",
     "ScanPose",
     "bounding_box_diagonal",
@@ -65,6 +66,14 @@ POINT_FORMATS: tuple[str, ...] = (
     ".npz",
 )
 _TEXT_FORMATS = (".xyz", ".txt", ".csv", ".pts")
+
+#: Area samples per mesh file for ``load_scan(mesh_samples="auto")`` (``loopdiff fit-points``'
+#: default): as many as a fit's default subset of 2,000 faces.  A mesh's vertices can sample its
+#: surface very unevenly (a CAD part or a low-poly model has few on its large faces), and a
+#: limit surface fitted to them alone bulges between them: at 2,000 faces, from 50,000 other
+#: samples of the surface, the teapot's fit to its 3,644 vertices scored 5.5 times the quadric
+#: decimation's RMS, with these samples added 0.92 times (fandisk 3.2 / 0.89, Spot 1.3 / 0.48).
+AUTO_MESH_SAMPLES = 30_000
 
 
 # --------------------------------------------------------------------------------------------
@@ -602,9 +611,10 @@ def load_scan(
     paths: PathLike | Sequence[PathLike] | None = None,
     conf: PathLike | None = None,
     *,
-    mesh_samples: int = 0,
+    mesh_samples: int | str = 0,
     seed: int = 0,
-) -> np.ndarray:
+    return_samples: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Load one or several point files, or the registered scans of a ``.conf``; merged ``(N, 3)``.
 
     Args:
@@ -615,21 +625,31 @@ def load_scan(
         mesh_samples: also take this many area-uniform samples of the triangles of every file
             in ``paths`` that has faces (:func:`sample_mesh_surface`), after its vertices; files
             without faces contribute their points only.  0 (default): points / vertices only.
+            ``"auto"``: :data:`AUTO_MESH_SAMPLES` per mesh file, and no samples (no error)
+            where no file has faces or with ``conf`` (what ``loopdiff fit-points`` does).
         seed: seed of those samples (file ``i`` uses ``seed + i``).
+        return_samples: also return which points are area samples.
 
     Returns:
-        ``(N, 3)`` float64 array.
+        ``(N, 3)`` float64 array; with ``return_samples`` also an ``(N,)`` bool array, True for
+        the area samples (False for the files' own points and vertices).
 
     Raises:
         ValueError: if neither or both of ``paths`` and ``conf`` are given, if ``mesh_samples``
-            is negative or given with ``conf`` or with files none of which has faces, and as the
-            readers.
+            is negative or a count given with ``conf`` or with files none of which has faces,
+            and as the readers.
         FileNotFoundError: as the readers.
     """
-    if isinstance(mesh_samples, bool) or not isinstance(mesh_samples, int | np.integer):
-        raise ValueError(f"mesh_samples must be a non-negative integer, got {mesh_samples!r}")
-    if mesh_samples < 0:
-        raise ValueError(f"mesh_samples must be >= 0, got {mesh_samples}")
+    auto = isinstance(mesh_samples, str) and mesh_samples == "auto"
+    if auto:
+        mesh_samples = AUTO_MESH_SAMPLES
+    elif isinstance(mesh_samples, bool) or not isinstance(mesh_samples, int | np.integer):
+        raise ValueError(
+            f"mesh_samples must be 'auto' or a non-negative integer, got {mesh_samples!r}"
+        )
+    count = int(mesh_samples)
+    if count < 0:
+        raise ValueError(f"mesh_samples must be >= 0, got {count}")
     if isinstance(paths, str | os.PathLike):
         paths = [paths]
     paths = list(paths) if paths is not None else []
@@ -638,25 +658,28 @@ def load_scan(
     if conf is not None:
         if paths:
             raise ValueError("load_scan: give either point files or a .conf file, not both")
-        if mesh_samples:
+        if count and not auto:
             raise ValueError("load_scan: mesh_samples needs mesh files; a .conf names point scans")
-        return load_registered(conf)[0]
+        scans = load_registered(conf)[0]
+        return (scans, np.zeros(len(scans), dtype=bool)) if return_samples else scans
     if not paths:
         raise ValueError("load_scan: no point file given (and no .conf file)")
-    parts = []
-    sampled = False
+    parts, is_sample = [], []
     for i, p in enumerate(paths):
         parts.append(load_points(p))
-        if mesh_samples:
+        is_sample.append(np.zeros(len(parts[-1]), dtype=bool))
+        if count:
             try:
-                parts.append(sample_mesh_surface(p, mesh_samples, seed + i))
-                sampled = True
+                parts.append(sample_mesh_surface(p, count, seed + i))
             except ValueError:
-                pass  # a point cloud among the files: its points only
-    if mesh_samples and not sampled:
+                continue  # a point cloud among the files: its points only
+            is_sample.append(np.ones(count, dtype=bool))
+    sampled = np.concatenate(is_sample)
+    if count and not auto and not sampled.any():
         names = ", ".join(str(p) for p in paths)
-        raise ValueError(f"load_scan: mesh_samples={mesh_samples}, but no file has faces ({names})")
-    return np.concatenate(parts)
+        raise ValueError(f"load_scan: mesh_samples={count}, but no file has faces ({names})")
+    points = np.concatenate(parts)
+    return (points, sampled) if return_samples else points
 
 
 # --------------------------------------------------------------------------------------------

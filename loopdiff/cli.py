@@ -275,6 +275,12 @@ def _is_number(text: str) -> bool:
 
 def _sample_count(text: str) -> int | str | None:
     """``--sample``: ``auto``, 0 (all points) or a positive count (argparse names a bad one)."""
+    return _auto_or_count(text) or None
+
+
+def _auto_or_count(text: str) -> int | str:
+    """``auto`` or a count >= 0 (``--mesh-samples``, ``--iterations``; argparse names a bad
+    one)."""
     if text.strip().lower() == "auto":
         return "auto"
     try:
@@ -282,8 +288,8 @@ def _sample_count(text: str) -> int | str | None:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected 'auto' or a count, got {text!r}") from None
     if count < 0:
-        raise argparse.ArgumentTypeError(f"must be 'auto', 0 (all) or positive, got {count}")
-    return count or None
+        raise argparse.ArgumentTypeError(f"must be 'auto' or a count >= 0, got {count}")
+    return count
 
 
 def _crease_angle(args: argparse.Namespace, source: str) -> float | None:
@@ -612,12 +618,23 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     if args.conf is not None:
         _existing(args.conf, ".conf file")
     try:
-        points = fitting.load_scan(
-            args.scans or None, conf=args.conf, mesh_samples=args.mesh_samples, seed=args.seed
+        points, sampled = fitting.load_scan(
+            args.scans or None,
+            conf=args.conf,
+            mesh_samples=args.mesh_samples,
+            seed=args.seed,
+            return_samples=True,
         )
     except (ValueError, OSError) as exc:
         raise InputError(source, _problem(source, exc)) from exc
-    out.detail(f"loaded {len(points)} points from {source}")
+    if sampled.any():
+        out.say(
+            f"{source}: fitting {len(points) - int(sampled.sum())} points / vertices and "
+            f"{int(sampled.sum())} area samples of the faces"
+            + (" (--mesh-samples 0: vertices only)" if args.mesh_samples == "auto" else "")
+        )
+    else:
+        out.detail(f"loaded {len(points)} points from {source}")
     if args.voxel is not None:
         if not args.voxel > 0:
             raise InputError(source, f"--voxel must be a positive length, got {args.voxel}")
@@ -1048,11 +1065,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--conf", metavar="FILE", help="Stanford .conf file (instead of SCAN files)")
     p.add_argument(
         "--mesh-samples",
-        type=int,
-        default=0,
+        type=_auto_or_count,
+        default="auto",
         metavar="N",
         help="also fit N area-uniform samples of the faces of every SCAN file that is a mesh "
-        "(0: its vertices only; a mesh's vertices can sample its surface very unevenly)",
+        "(auto: 30,000; 0: its vertices only, which can sample its surface very unevenly)",
     )
     p.add_argument(
         "--voxel",

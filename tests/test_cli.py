@@ -584,8 +584,9 @@ def test_fit_points_fixed_damping_reaches_fit_points(ico: Path, monkeypatch) -> 
 
 
 def test_fit_points_mesh_samples(ico: Path, monkeypatch, capsys) -> None:
-    # --mesh-samples adds area samples of a mesh file's faces to its vertices (in-process,
-    # with a fake fit_points, as above); a point file has no faces to sample: exit 2.
+    # A mesh file's data is its vertices and area samples of its faces: 30,000 by default,
+    # --mesh-samples N or 0 (vertices only).  In-process, with a fake fit_points, as above.  A
+    # point file has no faces: by default its points only, with an explicit count exit 2.
     import fitting
 
     seen = []
@@ -599,14 +600,25 @@ def test_fit_points_mesh_samples(ico: Path, monkeypatch, capsys) -> None:
 
     out = str(ico.parent / "o")
     v, _ = loopdiff.load_mesh(ico)
+    capsys.readouterr()
     assert main(["fit-points", str(ico), "-o", out]) == 2
+    said = capsys.readouterr().out
+    assert f"fitting {len(v)} points / vertices and 30000 area samples" in said
+    assert "--mesh-samples 0: vertices only" in said
     assert main(["fit-points", str(ico), "--mesh-samples", "500", "-o", out]) == 2
-    assert seen == [len(v), len(v) + 500]
+    assert main(["fit-points", str(ico), "--mesh-samples", "0", "-o", out]) == 2
+    assert seen == [len(v) + fitting.scans.AUTO_MESH_SAMPLES, len(v) + 500, len(v)]
     np.savetxt(ico.parent / "few.xyz", np.random.default_rng(1).normal(size=(50, 3)))
+    assert main(["fit-points", str(ico.parent / "few.xyz"), "-o", out]) == 2
+    assert seen[-1] == 50
     capsys.readouterr()
     assert main(["fit-points", str(ico.parent / "few.xyz"), "--mesh-samples", "5", "-o", out]) == 2
     assert "no file has faces" in capsys.readouterr().err
-    assert len(seen) == 2
+    assert len(seen) == 4
+    for bad in ("-3", "many"):
+        assert main(["fit-points", str(ico), "--mesh-samples", bad, "-o", out]) == 2
+        assert "'auto' or a count" in capsys.readouterr().err
+    assert len(seen) == 4
 
 
 def test_fit_points_voxel_downsampling(ico: Path, monkeypatch, capsys) -> None:

@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from fitting import scans
 from fitting.scans import (
+    AUTO_MESH_SAMPLES,
     ScanPose,
     bounding_box_diagonal,
     check_points,
@@ -304,6 +305,12 @@ def test_load_scan_front_end(tmp_path):
     )
     np.testing.assert_array_equal(load_scan(conf), load_registered(conf)[0])
     np.testing.assert_array_equal(load_scan(conf=conf), load_registered(conf)[0])
+    # "auto" (the command line's default) adds no samples to registered scans
+    merged, is_sample = load_scan(conf=conf, mesh_samples="auto", return_samples=True)
+    np.testing.assert_array_equal(merged, load_registered(conf)[0])
+    assert not is_sample.any()
+    with pytest.raises(ValueError, match="needs mesh files"):
+        load_scan(conf=conf, mesh_samples=10)
     with pytest.raises(ValueError, match="not both"):
         load_scan([a], conf=conf)
     with pytest.raises(ValueError, match="no point file"):
@@ -354,6 +361,14 @@ def test_mesh_surface_samples(tmp_path):
         sample_mesh_surface(cloud_path, 5)
     with pytest.raises(ValueError, match="mesh_samples must be >= 0"):
         load_scan(path, mesh_samples=-1)
+    with pytest.raises(ValueError, match="'auto' or a non-negative integer"):
+        load_scan(path, mesh_samples="all")
+    # "auto": AUTO_MESH_SAMPLES per mesh file, none (and no error) for point clouds
+    auto, is_sample = load_scan([cloud_path, path], mesh_samples="auto", return_samples=True)
+    assert auto.shape == (20 + 8 + AUTO_MESH_SAMPLES, 3)
+    np.testing.assert_array_equal(np.flatnonzero(~is_sample), np.arange(28))
+    np.testing.assert_array_equal(auto[~is_sample][20:], load_points(path))
+    np.testing.assert_array_equal(load_scan(cloud_path, mesh_samples="auto"), pts[:20])
 
 
 @pytest.mark.parametrize(
