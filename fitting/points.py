@@ -61,6 +61,15 @@ _POINTS_PER_FACE = 12
 #: :func:`_adapt_damping`); it halves after an iteration that lowered the RMS, grows 4× after
 #: one that did not, and stays within these multiples of ``FitWeights.point``.
 _DAMPING_RANGE = (0.1, 100.0)
+#: ``iterations="auto"``: ``_AUTO_ITERATIONS`` outer iterations, then more while the last one
+#: lowered the RMS by more than ``_KEEP_GOING`` (relative), up to ``_AUTO_MAX_ITERATIONS``.
+#: Most fits have slowed to ~1 % per iteration by the 8th (the bunny scan at 2,000 faces:
+#: 0.1 %); some are still moving fast.  The teapot's 500-face fit (100k surface samples) had
+#: to grow the spout its initial mesh lacks: 18 % in the 8th iteration, RMS every 10th point
+#: 8.3e-4 after 8, 3.1e-4 after 24 (the quadric decimation: 1.9e-3).
+_AUTO_ITERATIONS = 8
+_AUTO_MAX_ITERATIONS = 24
+_KEEP_GOING = 0.05
 
 
 @dataclass
@@ -103,7 +112,7 @@ def fit_points(
     faces: int = 2000,
     *,
     method: str = "lm",
-    iterations: int = 8,
+    iterations: int | str = "auto",
     weights: FitWeights | None = None,
     sample: int | str | None = "auto",
     seed: int = 0,
@@ -132,7 +141,9 @@ def fit_points(
             (:func:`fitting.init.initial_mesh`) with about ``faces`` faces.
         faces: face count of the automatic initial mesh.
         method: ``"lm"`` (default), ``"adam"`` or ``"lbfgs"``.
-        iterations: outer iterations (foot points + solve) at most.
+        iterations: outer iterations (foot points + solve) at most; ``"auto"`` (default):
+            8, then more while the last one still lowered the RMS by more than 5 %, up to 24
+            (:data:`_AUTO_ITERATIONS`).
         weights: objective weights (:class:`fitting.objective.FitWeights`).
         sample: fit on a random subset of this many points (None: all); the final metrics
             always use all points.  ``"auto"`` (default): 30,000, or 12 per face of the
@@ -188,6 +199,7 @@ def fit_points(
     """
     if coarse_to_fine < 0:
         raise ValueError(f"coarse_to_fine must be >= 0, got {coarse_to_fine}")
+    limit, most = _iteration_limits(iterations)
     if coarse_to_fine and resume is None:
         return _fit_coarse_to_fine(
             points,
@@ -278,7 +290,7 @@ def fit_points(
     foot: FootPoints | None = None
     best = (np.inf, x.detach().numpy().copy())
     loss = float("nan")
-    bar = _progress(iterations - start_iter, progress)
+    bar = _progress(max(limit - start_iter, 0), progress)
     it = start_iter
     try:
         while True:
@@ -311,8 +323,13 @@ def fit_points(
                 if callback is not None and callback(dict(history[-1]), x.detach().numpy().copy()):
                     status = "stopped"
                     break
-            if it >= iterations:
-                break
+            if it >= limit:
+                if it >= most or not _still_fast([h["rms"] for h in history]):
+                    break
+                limit = it + 1  # "auto": one more
+                if bar is not None:
+                    bar.total += 1
+                    bar.refresh()
             if _converged([h["rms"] for h in history], tolerance, patience=2 if adapt else 1):
                 status = "converged"
                 break
@@ -496,6 +513,25 @@ def _fit_coarse_to_fine(
 
             save_fit(res, outdir, points=seen)  # the subset if a coarse stage was the last
     return res
+
+
+def _iteration_limits(iterations: object) -> tuple[int, int]:
+    """``(limit, most)``: outer iterations after which the fit may stop, and at most;
+    ValueError naming a bad value."""
+    if isinstance(iterations, str) and iterations == "auto":
+        return _AUTO_ITERATIONS, _AUTO_MAX_ITERATIONS
+    if (
+        isinstance(iterations, bool)
+        or not isinstance(iterations, int | np.integer)
+        or iterations < 0
+    ):
+        raise ValueError(f"iterations must be 'auto' or an integer >= 0, got {iterations!r}")
+    return int(iterations), int(iterations)
+
+
+def _still_fast(rms: list[float]) -> bool:
+    """True when the last iteration lowered the RMS by more than :data:`_KEEP_GOING`."""
+    return len(rms) >= 2 and rms[-1] < (1.0 - _KEEP_GOING) * rms[-2]
 
 
 def _converged(rms: list[float], tolerance: float, patience: int) -> bool:

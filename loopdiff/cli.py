@@ -646,8 +646,8 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         verts, faces = _load_mesh(args.init, args.merge, out)
         _surface(args.init, verts, faces)  # topology errors name the init mesh
         init = (verts, faces)
-    if args.iterations < 1:
-        raise InputError(source, f"--iterations must be >= 1, got {args.iterations}")
+    if args.iterations != "auto" and args.iterations < 1:
+        raise InputError(source, f"--iterations must be 'auto' or >= 1, got {args.iterations}")
     if args.coarse_to_fine < 0:
         raise InputError(source, f"--coarse-to-fine must be >= 0, got {args.coarse_to_fine}")
     angle = _crease_angle(args, source)
@@ -1085,7 +1085,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--merge", action="store_true", help="merge duplicate vertices of --init")
     p.add_argument("--method", choices=("lm", "adam", "lbfgs"), default="lm", help="solver")
-    p.add_argument("--iterations", type=int, default=8, help="outer iterations at most")
+    p.add_argument(
+        "--iterations",
+        type=_auto_or_count,
+        default="auto",
+        help="outer iterations at most (auto: 8, more while the last lowered the RMS by over "
+        "5 %%, up to 24)",
+    )
     p.add_argument(
         "--sample",
         type=_sample_count,

@@ -361,6 +361,30 @@ def test_convergence_waits_out_one_failed_damped_step():
     assert not conv([1.0], 0.0, 1)
 
 
+def test_auto_iterations_go_on_while_the_fit_is_still_fast(truth, monkeypatch):
+    # iterations="auto" (the default): the base count, then one more at a time while the last
+    # iteration lowered the RMS by more than 5 %, up to the cap.  Scaled down (base 1, cap 4)
+    # on the noisy sphere from its far start, whose first iterations gain far more than 5 %.
+    _, f, pts, start, _, _ = truth
+    monkeypatch.setattr(points_module, "_AUTO_ITERATIONS", 1)
+    monkeypatch.setattr(points_module, "_AUTO_MAX_ITERATIONS", 4)
+    res = fitting.fit_points(pts, init=(start, f), sample=None, tolerance=0.0)
+    rms = [h["rms"] for h in res.history]
+    assert len(rms) > 2  # went past the base count ...
+    assert len(rms) <= 5  # ... but not past the cap
+    for i in range(2, len(rms)):  # each extra iteration followed one that gained > 5 %
+        assert rms[i - 1] < 0.95 * rms[i - 2]
+    if len(rms) < 5:  # it stopped early: the last one gained less
+        assert rms[-1] >= 0.95 * rms[-2]
+    once = fitting.fit_points(pts, init=(start, f), sample=None, iterations=1)
+    assert [h["iteration"] for h in once.history] == [0, 1]  # an int is a hard limit
+    still = points_module._still_fast
+    assert still([1.0, 0.9]) and not still([1.0, 0.96]) and not still([1.0])
+    for bad in (-1, 2.5, "many", True):
+        with pytest.raises(ValueError, match="iterations must be 'auto' or an integer"):
+            fitting.fit_points(pts, init=(start, f), iterations=bad)
+
+
 @pytest.fixture(scope="module")
 def cube():
     """Points on the unit cube's surface and a 48-face control mesh of the cube."""
