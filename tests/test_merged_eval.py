@@ -111,8 +111,11 @@ def test_merged_evaluation_equals_group_by_group(creased, order):
         assert (a is None) == (b is None)
         if a is None:
             continue
-        # Rounding near irregular corners is amplified like the derivatives themselves.
-        tol = 1e-12 * torch.clamp(a.abs().amax(1, keepdim=True), min=1.0) * max(scale, 1.0)
+        # Rounding near irregular corners is amplified like the derivatives themselves.  Second
+        # derivatives at the corners themselves are sums of large weights that cancel to
+        # ~1e-9: there the two summation orders differed by up to 5e-11 on one platform.
+        floor = 1e-9 if field in ("duu", "duv", "dvv") else 1e-12
+        tol = floor * torch.clamp(a.abs().amax(1, keepdim=True), min=1.0) * max(scale, 1.0)
         assert bool(((a - b).abs() <= tol).all()), field
 
 
@@ -125,7 +128,10 @@ def test_merged_basis_has_the_same_entries(creased, derivative):
     b = _surface(v, f, True, **kw).basis(*args, derivative=derivative).coalesce()
     assert a._nnz() == b._nnz()  # padding columns of the merged tables are dropped
     assert torch.equal(a.indices(), b.indices())
-    assert torch.allclose(a.values(), b.values(), rtol=1e-11, atol=1e-12)
+    # Second-derivative weights at corners cancel to ~1e-6 .. 1e-8 (deep tiles' weights reach
+    # ~1e11); the two summation orders differed there by up to 3e-11 on one platform.
+    atol = 1e-9 if derivative == "dvv" else 1e-12
+    assert torch.allclose(a.values(), b.values(), rtol=1e-11, atol=atol)
 
 
 def test_merged_gradients_pass_gradcheck(creased):
