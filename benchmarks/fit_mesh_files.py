@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 from _cases import machine, main_or_child, relative_rms, run_case, save_report
-from fit_meshes import _MAX_FRACTION, MESHES, NAMES, _mesh
+from fit_meshes import _MAX_FRACTION, MESHES, _mesh, mesh_names
 
 from fitting.scans import AUTO_MESH_SAMPLES
 
@@ -87,10 +87,9 @@ def main() -> None:
     args = main_or_child(__doc__.splitlines()[0], "Spot and fandisk only", case)
     if args is None:
         return
-    if not MESHES.exists():
-        print(f"skipped: {MESHES} not found (see ../shared/data)")
+    names = mesh_names(args.quick)
+    if names is None:
         return
-    names = ("spot", "fandisk") if args.quick else NAMES
     report: dict = {
         "auto_mesh_samples": AUTO_MESH_SAMPLES,
         "score_samples": SCORE_SAMPLES,

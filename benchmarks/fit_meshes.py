@@ -51,6 +51,15 @@ POINTS = 100_000
 CREASES = {"fandisk": 40.0}
 
 
+def mesh_names(quick: bool) -> tuple[str, ...] | None:
+    """The meshes a run covers (Spot and fandisk with ``--quick``); None, after saying so,
+    where ``shared/data/meshes`` is absent."""
+    if not MESHES.exists():
+        print(f"skipped: {MESHES} not found (see ../shared/data)")
+        return None
+    return ("spot", "fandisk") if quick else NAMES
+
+
 def _mesh(name: str):
     import trimesh
 
@@ -139,10 +148,9 @@ def main() -> None:
     args = main_or_child(__doc__.splitlines()[0], "Spot and fandisk at 2,000 faces", case)
     if args is None:
         return
-    if not MESHES.exists():
-        print(f"skipped: {MESHES} not found (see ../shared/data)")
+    names = mesh_names(args.quick)
+    if names is None:
         return
-    names = ("spot", "fandisk") if args.quick else NAMES
     counts = (2000,) if args.quick else FACES
     report: dict = {
         "points": POINTS,
