@@ -72,7 +72,8 @@ _TEXT_FORMATS = (".xyz", ".txt", ".csv", ".pts")
 #: surface very unevenly (a CAD part or a low-poly model has few on its large faces), and a
 #: limit surface fitted to them alone bulges between them: at 2,000 faces, from 50,000 other
 #: samples of the surface, the teapot's fit to its 3,644 vertices scored 5.5 times the quadric
-#: decimation's RMS, with these samples added 0.92 times (fandisk 3.2 / 0.89, Spot 1.3 / 0.48).
+#: decimation's RMS, with these samples added 0.71 times (fandisk 3.2 / 0.89, Spot 1.3 / 0.48;
+#: ``benchmarks/fit_mesh_files.py``).
 AUTO_MESH_SAMPLES = 30_000
 
 
