@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 from _cases import machine, main_or_child, relative_rms, run_case, save_report
-from fit_meshes import _MAX_FRACTION, MESHES, _mesh, mesh_names
+from fit_meshes import _MAX_FRACTION, MESHES, _mesh, decimation, mesh_names
 
 from fitting.scans import AUTO_MESH_SAMPLES
 
@@ -37,7 +37,6 @@ def _face_count(mesh_faces: int) -> int:
 
 def case(spec: dict) -> dict:
     """One mesh, one choice of data (``mesh_samples``: "auto" or 0), fitted and scored."""
-    import fast_simplification
     import torch
     import trimesh
 
@@ -49,13 +48,7 @@ def case(spec: dict) -> dict:
     other = trimesh.sample.sample_surface(mesh, SCORE_SAMPLES, seed=7)[0]
     other = np.asarray(other, dtype=np.float64)
     diag = float(np.linalg.norm(verts.max(0) - verts.min(0)))
-    clean = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
-    vd, fd = fast_simplification.simplify(
-        np.asarray(clean.vertices),
-        np.asarray(clean.faces),
-        target_reduction=1.0 - spec["faces"] / len(clean.faces),
-    )
-    dec = trimesh.Trimesh(vd, fd, process=False)
+    dec = decimation(mesh, spec["faces"])
     t0 = time.perf_counter()
     res = fitting.fit_points(pts, faces=spec["faces"])
     seconds = time.perf_counter() - t0
@@ -74,7 +67,7 @@ def case(spec: dict) -> dict:
         "vertices": len(verts),
         "faces": spec["faces"],
         "fit_faces": len(res.faces),
-        "decimation_faces": len(fd),
+        "decimation_faces": len(dec.faces),
         "seconds": seconds,
         "decimation_rms_vertices": decimation_rms(verts),
         "decimation_rms_surface": decimation_rms(other),

@@ -69,11 +69,25 @@ def _mesh(name: str):
     return mesh
 
 
+def decimation(mesh, faces: int):
+    """The baseline: the quadric decimation (fast-simplification) of ``mesh`` (a
+    ``trimesh.Trimesh``, merged and cleaned by trimesh first) to about ``faces`` faces."""
+    import fast_simplification
+    import trimesh
+
+    clean = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
+    vd, fd = fast_simplification.simplify(
+        np.asarray(clean.vertices),
+        np.asarray(clean.faces),
+        target_reduction=1.0 - faces / len(clean.faces),
+    )
+    return trimesh.Trimesh(vd, fd, process=False)
+
+
 def case(spec: dict) -> dict:
     """One mesh at one face count: decimation and fit, scored on the same points."""
     import warnings
 
-    import fast_simplification
     import trimesh
 
     import fitting
@@ -82,12 +96,8 @@ def case(spec: dict) -> dict:
     pts = np.asarray(trimesh.sample.sample_surface(mesh, POINTS, seed=0)[0], dtype=np.float64)
     diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
     probe = pts[::10]
-    clean = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
-    reduction = 1.0 - spec["faces"] / len(clean.faces)
-    vd, fd = fast_simplification.simplify(
-        np.asarray(clean.vertices), np.asarray(clean.faces), target_reduction=reduction
-    )
-    dec = trimesh.Trimesh(vd, fd, process=False)
+    dec = decimation(mesh, spec["faces"])
+    vd, fd = dec.vertices, dec.faces
     d_dec = trimesh.proximity.closest_point(dec, probe)[1]
     truth = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
 
