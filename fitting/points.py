@@ -40,6 +40,7 @@ from .objective import FitWeights, basis_width, build_terms, laplacian_rows, thi
 from .outliers import data_diagonal, far_points
 from .projection import FootPoints, foot_points
 from .scans import check_points
+from .sharp_features import AUTO_CREASE_ANGLE, SharpFeatures, sharp_features
 
 __all__ = ["FitResult", "fit_points"]
 
@@ -127,7 +128,7 @@ def fit_points(
     coarse_to_fine: int = 0,
     write_outputs: bool = True,
     adaptive_damping: bool = True,
-    creases: float | tuple[object, object] | None = None,
+    creases: float | str | tuple[object, object] | None = "auto",
     surface: str = "auto",
     callback: Callable[[dict[str, float], np.ndarray], object] | None = None,
 ) -> FitResult:
@@ -172,17 +173,21 @@ def fit_points(
         adaptive_damping: for ``method="lm"``, adapt the point-to-point weight between outer
             iterations like Levenberg–Marquardt damping (:func:`_adapt_damping`); False keeps
             ``weights.point`` fixed.  Adam and L-BFGS always keep it fixed.
-        creases: sharp feature lines of the control mesh: an angle in degrees (every edge of
-            the initial mesh whose dihedral angle exceeds it becomes an infinitely sharp crease,
-            :func:`loopdiff.tag_creases`), or ``(edges (K, 2), sharpness)`` as for
-            :class:`loopdiff.LoopSurface`; None (default): a smooth surface.  For CAD-like data
-            (fandisk, 500 faces: RMS 4.5e-4 of the diagonal smooth, 1.7e-4 with 40°, against
-            3.0e-4 for the decimation).  Not a default: a coarse mesh of a smooth shape has
-            large dihedral angles too (Spot, 500 faces, 40°: 5.7e-4 against 4.1e-4 smooth).
-            Kept in the checkpoint, so ``resume`` continues with the same creases.  With
-            ``coarse_to_fine`` they are tagged on the coarse mesh and carried through each
-            subdivision (:func:`loopdiff.subdivide_tagged`: child edges, a finite sharpness
-            one less).
+        creases: sharp feature lines of the control mesh.  ``"auto"`` (default): where the
+            data has sharp feature lines (:func:`fitting.sharp_features.sharp_features`: the
+            points around more than 15 % of the initial mesh's sharp edges kink), every
+            edge of the initial mesh whose dihedral angle exceeds 40° becomes an infinitely
+            sharp crease; elsewhere the surface is smooth (``metrics["sharp_features"]`` says
+            what the test found).  An angle in degrees tags by that angle alone
+            (:func:`loopdiff.tag_creases`); ``(edges (K, 2), sharpness)`` as for
+            :class:`loopdiff.LoopSurface`; None: a smooth surface.  The angle alone cannot be
+            the default: a coarse mesh of a smooth shape has large dihedral angles too (Spot,
+            500 faces, 40°: RMS 5.7e-4 of the diagonal against 4.1e-4 smooth), while CAD-like
+            data needs them (fandisk, 500 faces: 4.5e-4 smooth, 1.7e-4 with 40°, against
+            3.0e-4 for the decimation).  Kept in the checkpoint, so ``resume`` continues with
+            the same creases.  With ``coarse_to_fine`` they are tagged (or detected) on the
+            coarse mesh and carried through each subdivision
+            (:func:`loopdiff.subdivide_tagged`: child edges, a finite sharpness one less).
         surface: the automatic initial mesh: ``"auto"`` (closed where the points enclose a
             volume, else open: a single range scan, a terrain), ``"closed"`` or ``"open"``
             (:func:`fitting.init.initial_mesh`).  Ignored with ``init`` or ``resume``.
@@ -259,9 +264,6 @@ def fit_points(
 
         v0, f0 = initial_mesh(pts, faces=faces, seed=seed, surface=surface)
     init_seconds = time.perf_counter() - t_init
-    if resume is None:
-        sharp = _creases(_renumbered(creases, init, v0), v0, f0)
-    surf = LoopSurface(f0, num_vertices=len(v0), creases=sharp)
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
     # Far points are measured in the final metrics but not fitted: their robust weight is ~0
     # anyway, and in the subset's RMS they would swamp the convergence test and the choice
@@ -269,6 +271,12 @@ def fit_points(
     subset = _fit_subset(pts[~far], _subset_size(sample, len(f0)), seed)
     sub_t = torch.from_numpy(subset)
     tree = cKDTree(subset)
+    detected: SharpFeatures | None = None
+    if resume is None:
+        sharp, detected = _creases(
+            _renumbered(creases, init, v0), v0, f0, points=subset, tree=tree, seed=seed
+        )
+    surf = LoopSurface(f0, num_vertices=len(v0), creases=sharp)
     smooth = thin_plate_rows(surf) if weights.thin_plate else None
     lap = laplacian_rows(surf) if weights.laplacian else None
     grid = surf.tessellation(2)
@@ -391,6 +399,7 @@ def fit_points(
         "status": status,
         "method": method,
         "creases": 0 if sharp is None else len(sharp[0]),
+        "sharp_features": None if detected is None else detected.as_dict(),
     }
     result = FitResult(
         vertices=x_best,
@@ -442,7 +451,6 @@ def _fit_coarse_to_fine(
 
         v, f = mesh_from_user(*init)
     init_seconds = time.perf_counter() - t_init
-    sharp = _creases(_renumbered(options.pop("creases"), init, v), v, f)
     seed = options["seed"]
     # The last stage's size decides "auto"; it is passed on resolved, so that the last stage
     # draws the same subset.
@@ -450,6 +458,10 @@ def _fit_coarse_to_fine(
     options = {**options, "sample": sample}
     far = far_points(pts)
     subset = _fit_subset(pts[~far], sample, seed)  # as the last stage draws it
+    # Tagged (or detected, "auto") on the coarse mesh, carried through every subdivision.
+    sharp, detected = _creases(
+        _renumbered(options.pop("creases"), init, v), v, f, points=subset, seed=seed
+    )
     ratio = data_diagonal(subset) / data_diagonal(pts, far)
     t0 = time.perf_counter()
     history: list[dict[str, float]] = []
@@ -503,6 +515,7 @@ def _fit_coarse_to_fine(
             "iterations": int(history[-1]["iteration"]) if history else 0,
             "init_seconds": init_seconds,
             "stages": stages,
+            "sharp_features": None if detected is None else detected.as_dict(),
         }
     )
     outdir = options["outdir"]
@@ -635,25 +648,44 @@ def _torch_steps(optimizer, x: torch.Tensor, terms, steps: int) -> tuple[torch.T
 
 
 def _creases(
-    creases: float | tuple[object, object] | None, vertices: np.ndarray, faces: np.ndarray
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """``fit_points``' ``creases`` argument as ``(edges, sharpness)`` arrays, or None."""
+    creases: object,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    points: np.ndarray,
+    seed: int,
+    tree: cKDTree | None = None,
+) -> tuple[tuple[np.ndarray, np.ndarray] | None, SharpFeatures | None]:
+    """``fit_points``' ``creases`` argument as ``(edges, sharpness)`` arrays (or None: no
+    creases), and for ``"auto"`` the test of ``points`` (:mod:`fitting.sharp_features`) that
+    decided it (else None)."""
     if creases is None:
-        return None
+        return None, None
+    if isinstance(creases, str):
+        if creases != "auto":
+            raise ValueError(
+                f"creases must be 'auto', None, an angle in degrees or (edges, sharpness), "
+                f"got {creases!r}"
+            )
+        detected = sharp_features(points, vertices, faces, seed=seed, tree=tree)
+        if not detected.sharp:
+            return None, detected
+        edges, sharpness = loopdiff.tag_creases(vertices, faces, AUTO_CREASE_ANGLE)
+        return ((edges, sharpness) if len(edges) else None), detected
     if isinstance(creases, (int, float, np.integer, np.floating)) and not isinstance(creases, bool):
         angle = float(creases)
         if not 0.0 <= angle < 180.0:
             raise ValueError(f"creases: a dihedral angle in [0, 180) degrees, got {angle}")
         edges, sharpness = loopdiff.tag_creases(vertices, faces, angle)
-        return (edges, sharpness) if len(edges) else None
+        return ((edges, sharpness) if len(edges) else None), None
     if not isinstance(creases, (tuple, list)) or len(creases) != 2:
         raise ValueError(
-            "creases must be None, an angle in degrees or (edges (K, 2), sharpness), "
+            "creases must be 'auto', None, an angle in degrees or (edges (K, 2), sharpness), "
             f"got {type(creases).__name__}"
         )
     edges = np.asarray(creases[0], dtype=np.int64).reshape(-1, 2)
     sharpness = np.broadcast_to(np.asarray(creases[1], dtype=np.float64), (len(edges),)).copy()
-    return edges, sharpness
+    return (edges, sharpness), None
 
 
 def _as_init(init: object) -> tuple[np.ndarray, np.ndarray] | None:

@@ -292,12 +292,31 @@ def _auto_or_count(text: str) -> int | str:
     return count
 
 
+def _fit_creases(text: str) -> float | str | None:
+    """fit-points' ``--crease-angle``: ``auto``, ``none`` (None) or an angle (argparse names a
+    bad one; :func:`_checked_angle` checks its range)."""
+    word = text.strip().lower()
+    if word in ("auto", "none"):
+        return None if word == "none" else "auto"
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'auto', 'none' or an angle in degrees, got {text!r}"
+        ) from None
+
+
 def _crease_angle(args: argparse.Namespace, source: str) -> float | None:
     """``--crease-angle`` if it is a dihedral angle in [0, 180) degrees (or not given)."""
+    angle = args.crease_angle
+    return None if angle is None else _checked_angle(angle, source)
+
+
+def _checked_angle(angle: float, source: str) -> float:
+    """``angle`` if it is a dihedral angle in [0, 180) degrees, else InputError."""
     import numpy as np
 
-    angle = args.crease_angle
-    if angle is not None and not (np.isfinite(angle) and 0 <= angle < 180):
+    if not (np.isfinite(angle) and 0 <= angle < 180):
         raise InputError(source, f"--crease-angle must be in [0, 180) degrees, got {angle}")
     return angle
 
@@ -650,7 +669,9 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         raise InputError(source, f"--iterations must be 'auto' or >= 1, got {args.iterations}")
     if args.coarse_to_fine < 0:
         raise InputError(source, f"--coarse-to-fine must be >= 0, got {args.coarse_to_fine}")
-    angle = _crease_angle(args, source)
+    creases = args.crease_angle  # "auto", None or an angle
+    if isinstance(creases, float):
+        creases = _checked_angle(creases, source)
     try:
         result = fitting.fit_points(
             points,
@@ -664,7 +685,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             progress=not out.quiet,
             coarse_to_fine=args.coarse_to_fine,
             adaptive_damping=not args.fixed_damping,
-            creases=angle,
+            creases=creases,
             surface=args.surface,
         )
     except ValueError as exc:
@@ -684,6 +705,14 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         + (f", {m['creases']} crease edges" if m.get("creases") else "")
         + f", {float(m['seconds']):.1f} s"
     )
+    found = m.get("sharp_features")
+    if found:
+        out.say(
+            f"sharp features ({found['kinked']} of {found['tested']} sharp control edges tested "
+            "kink in the data): "
+            + ("yes, creases at 40 deg" if found["sharp"] else "no, a smooth surface")
+            + " (--crease-angle DEG|none to choose)"
+        )
     outdir = Path(args.output)
     written = sorted(p.name for p in outdir.iterdir() if p.is_file() and not p.name.startswith("."))
     out.say(f"outputs in {outdir}/: {', '.join(written)}")
@@ -1116,10 +1145,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--crease-angle",
-        type=float,
-        metavar="DEG",
-        help="make every edge of the initial control mesh whose dihedral angle exceeds DEG an "
-        "infinitely sharp crease (CAD-like data; smooth by default)",
+        type=_fit_creases,
+        default="auto",
+        metavar="auto|none|DEG",
+        help="sharp creases of the initial control mesh: DEG makes every edge whose dihedral "
+        "angle exceeds DEG an infinitely sharp crease; none: a smooth surface; auto (default): "
+        "40 where the points show sharp feature lines (fitting.sharp_features), else none",
     )
     p.add_argument(
         "--surface",

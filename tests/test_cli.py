@@ -708,3 +708,14 @@ def test_fit_points_crease_angle(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "24 crease edges" in capsys.readouterr().out
     assert main([*common, "--crease-angle", "190", "-o", str(tmp_path / "bad")]) == 2
     assert "--crease-angle must be in [0, 180) degrees, got 190" in capsys.readouterr().err
+    # By default (auto) the cube's points are found sharp: creases at 40 degrees, the same 24.
+    assert main([*common, "-o", str(tmp_path / "auto")]) == 0
+    said = capsys.readouterr().out
+    assert "24 crease edges" in said
+    assert "sharp features (24 of 24 sharp control edges tested kink in the data): yes" in said
+    # none: smooth, and no test.
+    assert main([*common, "--crease-angle", "none", "-o", str(tmp_path / "none")]) == 0
+    said = capsys.readouterr().out
+    assert "crease edges" not in said and "sharp features" not in said
+    assert main([*common, "--crease-angle", "sharp", "-o", str(tmp_path / "word")]) == 2
+    assert "expected 'auto', 'none' or an angle in degrees, got 'sharp'" in capsys.readouterr().err

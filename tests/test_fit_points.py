@@ -13,6 +13,7 @@ import trimesh
 import fitting
 import loopdiff
 from fitting import points as points_module
+from fitting.sharp_features import AUTO_CREASE_ANGLE
 
 
 @pytest.fixture(scope="module")
@@ -399,7 +400,7 @@ def cube():
 
 def test_creases_let_the_fit_follow_sharp_edges(cube):
     pts, v, f = cube
-    smooth = fitting.fit_points(pts, init=(v, f), iterations=6, sample=None)
+    smooth = fitting.fit_points(pts, init=(v, f), iterations=6, sample=None, creases=None)
     sharp = fitting.fit_points(pts, init=(v, f), iterations=6, sample=None, creases=30.0)
     # The cube's 12 edges, 2 control edges each; the flat face diagonals are not creases.
     assert sharp.metrics["creases"] == 24 and smooth.metrics["creases"] == 0
@@ -408,6 +409,28 @@ def test_creases_let_the_fit_follow_sharp_edges(cube):
     edges, _ = loopdiff.tag_creases(v, f, 30.0)
     same = fitting.fit_points(pts, init=(v, f), iterations=6, sample=None, creases=(edges, np.inf))
     assert np.allclose(same.vertices, sharp.vertices)
+
+
+def test_creases_auto_tags_sharp_data_only(cube, truth):
+    # The default, "auto": the cube's points kink along its edges, so the edges of the control
+    # mesh sharper than 40° (the cube's 12, 2 control edges each) become creases.
+    pts, v, f = cube
+    auto = fitting.fit_points(pts, init=(v, f), iterations=1, sample=None)
+    found = auto.metrics["sharp_features"]
+    assert found["sharp"] and found["kinked"] == found["tested"] == 24
+    edges, _ = loopdiff.tag_creases(v, f, AUTO_CREASE_ANGLE)
+    assert auto.metrics["creases"] == len(edges) == 24
+    assert {tuple(e) for e in auto.creases[0].tolist()} == {tuple(e) for e in edges.tolist()}
+    # Points of a smooth limit surface (with noise) stay smooth.
+    _, f_true, pts_true, start, _, _ = truth
+    smooth = fitting.fit_points(pts_true, init=(start, f_true), iterations=1)
+    found = smooth.metrics["sharp_features"]
+    assert not found["sharp"] and found["kinked"] == 0 and smooth.metrics["creases"] == 0
+    # None and an angle are not tested.
+    off = fitting.fit_points(pts, init=(v, f), iterations=1, sample=None, creases=None)
+    assert off.metrics["sharp_features"] is None and off.metrics["creases"] == 0
+    with pytest.raises(ValueError, match="creases must be 'auto', None, an angle"):
+        fitting.fit_points(pts, init=(v, f), creases="sharp")
 
 
 def test_coarse_to_fine_carries_the_creases(cube):
