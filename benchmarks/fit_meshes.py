@@ -11,8 +11,10 @@ the points' bounding-box diagonal.  The decimation sees the true mesh, the fit o
 The other direction is scored too (``*_reverse_rms``): 20,000 area-uniform samples of each
 surface (the fit's limit surface tessellated at level 2) to the true mesh, which sees surface
 where there is none (an open fit's boundary overhanging the data's).
-Fandisk (a CAD part) is also fitted with ``creases=40`` (edges of the initial mesh sharper than
-40° become creases; not the default).  Meshes whose points enclose no volume (one open sheet,
+``fit_points``' default ``creases="auto"`` tests the points for sharp feature lines
+(``fitting.sharp_features``) and, where it finds them, makes the initial mesh's edges sharper
+than 40° creases; each fit where it did (fandisk, a CAD part) is also run smooth
+(``creases=None``), to show what the creases gave.  Meshes whose points enclose no volume (one open sheet,
 an open shell of many parts) get ``fitting.initial_mesh``'s error; that is reported, not
 hidden.
 
@@ -47,8 +49,6 @@ FACES = (500, 2000, 5000)
 #: more faces than the mesh has is the mesh itself).
 _MAX_FRACTION = 0.6
 POINTS = 100_000
-#: Meshes also fitted with creases (``fit_points(creases=angle)``), and the angle.
-CREASES = {"fandisk": 40.0}
 
 
 def mesh_names(quick: bool) -> tuple[str, ...] | None:
@@ -115,7 +115,7 @@ def case(spec: dict) -> dict:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            res = fitting.fit_points(pts, faces=spec["faces"], creases=spec.get("creases"))
+            res = fitting.fit_points(pts, faces=spec["faces"], creases=spec["creases"])
         except (ValueError, RuntimeError) as err:
             out.update(
                 {"error": f"{type(err).__name__}: {err}", "seconds": time.perf_counter() - t0}
@@ -131,6 +131,7 @@ def case(spec: dict) -> dict:
             "init_seconds": res.metrics["init_seconds"],
             "iterations": res.metrics["iterations"],
             "creases": res.metrics["creases"],
+            "sharp_features": res.metrics["sharp_features"],
             "warnings": sorted(
                 {str(w.message)[:160] for w in caught if w.category is RuntimeWarning}
             ),
@@ -180,14 +181,13 @@ def main() -> None:
         for n in counts:
             if n > _MAX_FRACTION * mesh_faces:
                 continue
-            variants = [(str(n), name, None)]
-            if name in CREASES:
-                angle = CREASES[name]
-                variants.append((f"{n}_creases{angle:g}", f"{name} {angle:g}°", angle))
-            for key, label, angle in variants:
-                spec = {"name": name, "faces": n, "creases": angle}
-                r = rows[key] = run_case(__file__, "--child", spec, str(spec))
-                _print_row(label, n, r)
+            spec = {"name": name, "faces": n, "creases": "auto"}
+            r = rows[str(n)] = run_case(__file__, "--child", spec, str(spec))
+            _print_row(name + (" (creased)" if r.get("creases") else ""), n, r)
+            if r.get("creases"):  # sharp features found: what a smooth fit would have scored
+                spec = {"name": name, "faces": n, "creases": None}
+                r = rows[f"{n}_smooth"] = run_case(__file__, "--child", spec, str(spec))
+                _print_row(f"{name} smooth", n, r)
         report["meshes"][name] = rows
     out = save_report(report, __file__, args.quick)
     print(f"\nwrote {out}")
