@@ -73,6 +73,8 @@ def case(spec: dict) -> dict:
         "decimation_rms_surface": decimation_rms(other),
         "fit_rms_vertices": fit_rms(verts),
         "fit_rms_surface": fit_rms(other),
+        "creases": res.metrics["creases"],
+        "sharp_features": res.metrics["sharp_features"],
     }
 
 

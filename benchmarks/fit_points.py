@@ -109,6 +109,7 @@ def case_protocol(spec: dict) -> dict:
         "init_seconds": res.metrics["init_seconds"],
         "iterations": res.metrics["iterations"],
         "status": res.metrics["status"],
+        "sharp_features": res.metrics["sharp_features"],
         **_rms(res.distances, diag),
         "peak_mb": peak_rss_mb(),
     }

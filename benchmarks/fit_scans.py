@@ -134,6 +134,7 @@ def case(spec: dict) -> dict:
             "seconds": time.perf_counter() - t0,
             "init_seconds": res.metrics["init_seconds"],
             "iterations": res.metrics["iterations"],
+            "sharp_features": res.metrics["sharp_features"],
             "parts": parts,
             "boundary_loops": len(loops),
             "peak_mb": peak_rss_mb(),

@@ -421,6 +421,9 @@ def test_creases_auto_tags_sharp_data_only(cube, truth):
     edges, _ = loopdiff.tag_creases(v, f, AUTO_CREASE_ANGLE)
     assert auto.metrics["creases"] == len(edges) == 24
     assert {tuple(e) for e in auto.creases[0].tolist()} == {tuple(e) for e in edges.tolist()}
+    # With coarse_to_fine the coarse mesh is tested and tagged, and its creases subdivided.
+    c2f = fitting.fit_points(pts, init=(v, f), iterations=1, sample=None, coarse_to_fine=1)
+    assert c2f.metrics["sharp_features"]["sharp"] and c2f.metrics["creases"] == 48
     # Points of a smooth limit surface (with noise) stay smooth.
     _, f_true, pts_true, start, _, _ = truth
     smooth = fitting.fit_points(pts_true, init=(start, f_true), iterations=1)
