@@ -14,9 +14,9 @@ where there is none (an open fit's boundary overhanging the data's).
 ``fit_points``' default ``creases="auto"`` tests the points for sharp feature lines
 (``fitting.sharp_features``) and, where it finds them, makes the initial mesh's edges sharper
 than 40° creases; each fit where it did (fandisk, a CAD part) is also run smooth
-(``creases=None``), to show what the creases gave.  Meshes whose points enclose no volume (one open sheet,
-an open shell of many parts) get ``fitting.initial_mesh``'s error; that is reported, not
-hidden.
+(``creases=None``), to show what the creases gave.  Meshes whose points enclose no volume (one
+open sheet, an open shell of many parts) get ``fitting.initial_mesh``'s error; that is
+reported, not hidden.
 
 Prints a table and writes ``benchmarks/results/fit_meshes.json``.  Each fit runs in a fresh
 subprocess.  Skips (with a message) when ``shared/data/meshes`` is absent.
