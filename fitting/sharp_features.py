@@ -24,7 +24,8 @@ the cone at 1,000) and 0.00–0.08 on smooth ones (Spot, the Stanford bunny mesh
 suzanne, the beetle, a sphere, a capsule, a torus, the merged bunny scan and four single range
 scans; the highest, 0.081, the beetle at 500, then the teapot at 2,000 with 0.053).  Gaussian
 noise of 3e-4 of the diagonal leaves fandisk at 0.63; with 1e-3 its kinks drown (0.07 at 500
-faces): such data is taken as smooth.
+faces): such data is taken as smooth, although creases would still pay there (README, Known
+limits).
 """
 
 from __future__ import annotations
