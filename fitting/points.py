@@ -204,6 +204,8 @@ def fit_points(
     """
     if coarse_to_fine < 0:
         raise ValueError(f"coarse_to_fine must be >= 0, got {coarse_to_fine}")
+    if isinstance(creases, str) and creases != "auto":  # before the initial mesh is built
+        raise ValueError(_CREASES_ERROR + f"got {creases!r}")
     limit, most = _iteration_limits(iterations)
     if coarse_to_fine and resume is None:
         return _fit_coarse_to_fine(
@@ -647,6 +649,9 @@ def _torch_steps(optimizer, x: torch.Tensor, terms, steps: int) -> tuple[torch.T
     return x, float(loss.detach())
 
 
+_CREASES_ERROR = "creases must be 'auto', None, an angle in degrees or (edges (K, 2), sharpness); "
+
+
 def _creases(
     creases: object,
     vertices: np.ndarray,
@@ -663,10 +668,7 @@ def _creases(
         return None, None
     if isinstance(creases, str):
         if creases != "auto":
-            raise ValueError(
-                f"creases must be 'auto', None, an angle in degrees or (edges, sharpness), "
-                f"got {creases!r}"
-            )
+            raise ValueError(_CREASES_ERROR + f"got {creases!r}")
         detected = sharp_features(points, vertices, faces, seed=seed, tree=tree)
         if not detected.sharp:
             return None, detected
@@ -679,10 +681,7 @@ def _creases(
         edges, sharpness = loopdiff.tag_creases(vertices, faces, angle)
         return ((edges, sharpness) if len(edges) else None), None
     if not isinstance(creases, (tuple, list)) or len(creases) != 2:
-        raise ValueError(
-            "creases must be 'auto', None, an angle in degrees or (edges (K, 2), sharpness), "
-            f"got {type(creases).__name__}"
-        )
+        raise ValueError(_CREASES_ERROR + f"got {type(creases).__name__}")
     edges = np.asarray(creases[0], dtype=np.int64).reshape(-1, 2)
     sharpness = np.broadcast_to(np.asarray(creases[1], dtype=np.float64), (len(edges),)).copy()
     return (edges, sharpness), None

@@ -64,6 +64,9 @@ SHARP_FRACTION = 0.15
 MIN_TESTED = 12
 #: At most this many candidates (a random choice) are tested: the fraction needs no more.
 MAX_TESTED = 400
+#: At most this many data points (a random choice) are used: enough for 12 per face of a
+#: 5,000-face mesh, and a fit on all of a million-point scan does not need more.
+MAX_POINTS = 100_000
 #: Points needed on either side of an edge (beyond a tenth of its length) to test it.
 _MIN_SIDE = 8
 #: Points used lie within this many edge lengths of the edge's midpoint along the edge: not
@@ -123,8 +126,9 @@ def sharp_features(
         vertices: ``(V, 3)`` control mesh near the data (an initial mesh), with ``faces``
             ``(F, 3)`` (manifold, consistently oriented; open meshes allowed: only interior
             edges are candidates).
-        seed: chooses the tested candidates where there are more than :data:`MAX_TESTED`.
-        tree: a KD-tree of ``points`` (built here if not given).
+        seed: chooses the tested candidates where there are more than :data:`MAX_TESTED`,
+            and the points used where there are more than :data:`MAX_POINTS`.
+        tree: a KD-tree of ``points`` (built here if not given, or if ``points`` are thinned).
 
     Returns:
         :class:`SharpFeatures`.
@@ -135,6 +139,9 @@ def sharp_features(
     if len(edges) > MAX_TESTED:
         chosen = np.sort(np.random.default_rng(seed).choice(len(edges), MAX_TESTED, replace=False))
     pts = np.asarray(points, dtype=np.float64)
+    if len(pts) > MAX_POINTS:
+        pts = pts[np.random.default_rng(seed).choice(len(pts), MAX_POINTS, replace=False)]
+        tree = None
     ratio = kink_ratios(pts, tree or cKDTree(pts), x, edges[chosen], n1[chosen], n2[chosen])
     tested = np.isfinite(ratio)
     kinked = int((ratio[tested] > KINK_RATIO).sum())

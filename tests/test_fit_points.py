@@ -436,6 +436,16 @@ def test_creases_auto_tags_sharp_data_only(cube, truth):
         fitting.fit_points(pts, init=(v, f), creases="sharp")
 
 
+def test_a_bad_creases_word_fails_before_the_initial_mesh(cube, monkeypatch):
+    def built(*args, **kwargs):
+        raise AssertionError("the initial mesh was built")
+
+    monkeypatch.setattr(fitting.init, "initial_mesh", built)
+    for c2f in (0, 1):
+        with pytest.raises(ValueError, match="got 'sharp'"):
+            fitting.fit_points(cube[0], creases="sharp", coarse_to_fine=c2f)
+
+
 def test_coarse_to_fine_carries_the_creases(cube):
     pts, v, f = cube
     res = fitting.fit_points(

@@ -108,3 +108,15 @@ def test_too_few_candidates_are_no_evidence() -> None:
     pts = np.asarray(trimesh.sample.sample_surface(box, 20_000, seed=1)[0])
     found = sharp_features(pts, box.vertices, box.faces)
     assert found.tested == found.kinked == MIN_TESTED == 12 and found.sharp
+
+
+def test_many_points_are_thinned_to_the_same_answer(monkeypatch) -> None:
+    # Above MAX_POINTS a random choice of points is tested (with a tree of its own).
+    from fitting import sharp_features as module
+
+    box = trimesh.creation.box()
+    pts = np.asarray(trimesh.sample.sample_surface(box, 20_000, seed=1)[0])
+    full = sharp_features(pts, box.vertices, box.faces, tree=cKDTree(pts))
+    monkeypatch.setattr(module, "MAX_POINTS", 5_000)
+    thin = sharp_features(pts, box.vertices, box.faces, tree=cKDTree(pts))
+    assert full.sharp and thin.sharp and thin.tested == full.tested == 12
