@@ -177,9 +177,9 @@ def kink_ratios(
     """``(K,)`` residual RMS of the data around each edge without / with a kink (module
     docstring); NaN where an edge has fewer than ``_MIN_SIDE`` points on a side.
 
-    The points used lie within 0.3 edge lengths of the edge's midpoint along it, within
-    three quarters of a length across it and within a quarter of a length of either face's
-    plane, in the frame of the edge (``t`` along it, ``n`` the
+    The points used lie within 0.9 edge lengths of the edge's midpoint, within 0.3 of it along
+    the edge, within three quarters of a length across it and within a quarter of a length of
+    either face's plane, in the frame of the edge (``t`` along it, ``n`` the
     mean of the two face normals made orthogonal to ``t``, ``s = n × t``).
     """
     out = np.full(len(edges), np.nan)

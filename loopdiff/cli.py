@@ -710,7 +710,13 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
         out.say(
             f"sharp features ({found['kinked']} of {found['tested']} sharp control edges tested "
             "kink in the data): "
-            + ("yes, creases at 40 deg" if found["sharp"] else "no, a smooth surface")
+            + (
+                "no, a smooth surface"
+                if not found["sharp"]
+                else f"yes, {m['creases']} crease edges (dihedral angle > 40 deg)"
+                if m.get("creases")
+                else "yes, but no control edge is sharper than 40 deg: a smooth surface"
+            )
             + " (--crease-angle DEG|none to choose)"
         )
     outdir = Path(args.output)

@@ -712,7 +712,10 @@ def test_fit_points_crease_angle(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert main([*common, "-o", str(tmp_path / "auto")]) == 0
     said = capsys.readouterr().out
     assert "24 crease edges" in said
-    assert "sharp features (24 of 24 sharp control edges tested kink in the data): yes" in said
+    assert (
+        "sharp features (24 of 24 sharp control edges tested kink in the data): yes, 24 crease "
+        "edges (dihedral angle > 40 deg)" in said
+    )
     # none: smooth, and no test.
     assert main([*common, "--crease-angle", "none", "-o", str(tmp_path / "none")]) == 0
     said = capsys.readouterr().out
