@@ -666,9 +666,7 @@ def _creases(
     decided it (else None)."""
     if creases is None:
         return None, None
-    if isinstance(creases, str):
-        if creases != "auto":
-            raise ValueError(_CREASES_ERROR + f"got {creases!r}")
+    if isinstance(creases, str) and creases == "auto":  # other words: fit_points refused them
         detected = sharp_features(points, vertices, faces, seed=seed, tree=tree)
         if not detected.sharp:
             return None, detected

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from loopdiff import MeshTopology
+from loopdiff.creases import edge_face_normals
 
 __all__ = [
     "AUTO_CREASE_ANGLE",
@@ -153,17 +153,10 @@ def sharp_features(
 def _candidates(x: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Interior edges ``(K, 2)`` with a dihedral angle above :data:`CANDIDATE_ANGLE`, and the
     unit normals ``(K, 3)`` of the face on either side (zero-area faces are skipped)."""
-    topo = MeshTopology.from_faces(faces, len(x), allow_boundary=True)
-    f = topo.faces
-    n = np.cross(x[f[:, 1]] - x[f[:, 0]], x[f[:, 2]] - x[f[:, 0]])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.divide(n, length, out=np.full_like(n, np.nan), where=length > 0)
-    h = np.flatnonzero(topo.twin >= 0)
-    h = h[h < topo.twin[h]]
-    na, nb = n[h // 3], n[topo.twin[h] // 3]
+    edges, na, nb = edge_face_normals(x, faces)
     with np.errstate(invalid="ignore"):
         keep = np.einsum("ij,ij->i", na, nb) < np.cos(np.deg2rad(CANDIDATE_ANGLE))
-    return topo.edges[topo.halfedge_edge[h[keep]]], na[keep], nb[keep]
+    return edges[keep], na[keep], nb[keep]
 
 
 def kink_ratios(
@@ -207,31 +200,30 @@ def kink_ratios(
         along, across, height = along[box], across[box], height[box]
         if (across > 0.1).sum() < _MIN_SIDE or (across < -0.1).sum() < _MIN_SIDE:
             continue
-        out[k] = _quadric_rms(along, across, height) / max(
-            _kinked_rms(along, across, height), 1e-12
-        )
+        quadric = _quadric_design(along, across)
+        out[k] = _residual_rms(quadric, height) / max(_kinked_rms(quadric, across, height), 1e-12)
     return out
 
 
 def _quadric_design(along: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """``(P, 6)`` columns ``1, a, b, a², ab, b²`` of the quadric height field."""
     return np.stack(
         [np.ones_like(along), along, across, along**2, along * across, across**2], axis=1
     )
 
 
-def _quadric_rms(along: np.ndarray, across: np.ndarray, height: np.ndarray) -> float:
-    """Residual RMS of the least-squares quadric height field."""
-    design = _quadric_design(along, across)
+def _residual_rms(design: np.ndarray, height: np.ndarray) -> float:
+    """Residual RMS of the least-squares fit of ``height`` by the columns of ``design``
+    (computed, not read from ``lstsq``, which returns no residual for a rank-deficient design:
+    one-sided data makes ``|b − b₀|`` a linear column)."""
     coef = np.linalg.lstsq(design, height, rcond=None)[0]
     return float(np.sqrt(np.mean((design @ coef - height) ** 2)))
 
 
-def _kinked_rms(along: np.ndarray, across: np.ndarray, height: np.ndarray) -> float:
-    """Residual RMS of the quadric plus ``|across − b₀|``, the best over ``_OFFSETS``."""
-    base = _quadric_design(along, across)
-    best = np.inf
-    for b0 in _OFFSETS:
-        design = np.concatenate([base, np.abs(across - b0)[:, None]], axis=1)
-        coef = np.linalg.lstsq(design, height, rcond=None)[0]
-        best = min(best, float(np.sqrt(np.mean((design @ coef - height) ** 2))))
-    return best
+def _kinked_rms(quadric: np.ndarray, across: np.ndarray, height: np.ndarray) -> float:
+    """Residual RMS of the ``quadric`` columns plus ``|across − b₀|``, the best over
+    ``_OFFSETS``."""
+    return min(
+        _residual_rms(np.concatenate([quadric, np.abs(across - b0)[:, None]], axis=1), height)
+        for b0 in _OFFSETS
+    )

@@ -707,15 +707,16 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     )
     found = m.get("sharp_features")
     if found:
+        angle = importlib.import_module("fitting.sharp_features").AUTO_CREASE_ANGLE
         out.say(
             f"sharp features ({found['kinked']} of {found['tested']} sharp control edges tested "
             "kink in the data): "
             + (
                 "no, a smooth surface"
                 if not found["sharp"]
-                else f"yes, {m['creases']} crease edges (dihedral angle > 40 deg)"
+                else f"yes, {m['creases']} crease edges (dihedral angle > {angle:g} deg)"
                 if m.get("creases")
-                else "yes, but no control edge is sharper than 40 deg: a smooth surface"
+                else f"yes, but no control edge is sharper than {angle:g} deg: a smooth surface"
             )
             + " (--crease-angle DEG|none to choose)"
         )

@@ -31,6 +31,7 @@ __all__ = [
     "SHARPNESS_INFINITE",
     "SharpnessTags",
     "classify_vertices",
+    "edge_face_normals",
     "tag_creases",
     "vertex_transition_weights",
 ]
@@ -312,6 +313,27 @@ def tag_creases(
         >>> len(edges), bool(np.isinf(sharpness).all())
         (6, True)
     """
+    edges, normal_a, normal_b = edge_face_normals(vertices, faces)
+    cos = np.einsum("ij,ij->i", normal_a, normal_b)
+    with np.errstate(invalid="ignore"):
+        sharp = edges[cos < np.cos(np.deg2rad(angle_deg))]
+    # Edge ids are in sorted (lo, hi) order (MeshTopology), so this is edge order.
+    sharp = sharp[np.lexsort((sharp[:, 1], sharp[:, 0]))]
+    return sharp, np.full(len(sharp), np.inf)
+
+
+def edge_face_normals(vertices: object, faces: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The interior edges and the unit normals of the face on either side.
+
+    Args:
+        vertices: ``(V, 3)`` positions (numpy array or tensor).
+        faces: ``(F, 3)`` manifold, consistently oriented triangles (open meshes allowed).
+
+    Returns:
+        ``(edges, normal_a, normal_b)``: ``(E, 2)`` int64 sorted pairs (boundary edges left
+        out), in the order of their first half-edge, and ``(E, 3)`` each; NaN rows for
+        zero-area faces, whose normal is undefined.
+    """
     if hasattr(vertices, "detach"):
         vertices = vertices.detach().cpu().numpy()  # type: ignore[attr-defined]
     x = np.asarray(vertices, dtype=np.float64)
@@ -324,8 +346,4 @@ def tag_creases(
     n = np.divide(n, length[:, None], out=np.full_like(n, np.nan), where=length[:, None] > 0)
     h = np.flatnonzero(topo.twin >= 0)
     h = h[h < topo.twin[h]]
-    cos = np.einsum("ij,ij->i", n[h // 3], n[topo.twin[h] // 3])
-    with np.errstate(invalid="ignore"):
-        sharp = cos < np.cos(np.deg2rad(angle_deg))
-    e = np.sort(topo.halfedge_edge[h[sharp]])
-    return topo.edges[e].copy(), np.full(e.size, np.inf)
+    return topo.edges[topo.halfedge_edge[h]].copy(), n[h // 3], n[topo.twin[h] // 3]
