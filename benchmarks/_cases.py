@@ -105,3 +105,29 @@ def limit_mesh(result, level: int = 2):
 
     pts, tris = result.surface.tessellate(torch.from_numpy(result.vertices), level)
     return pts.numpy(), tris.numpy()
+
+
+def quadric_decimations(vertices, faces, count: int) -> dict:
+    """The baselines: the quadric decimation of the mesh ``(vertices, faces)`` to about
+    ``count`` faces, as ``{"native": trimesh.Trimesh, "scaled": trimesh.Trimesh}``.
+
+    ``native`` runs ``fast_simplification`` on the mesh in its own units. This is what trimesh's
+    ``simplify_quadric_decimation`` does, and it is the protocol of ``../shared/data/README.md``
+    and of the issue's reference figures.  ``scaled`` runs it at a well-conditioned scale
+    (:func:`fitting.decimation.quadric_decimation`). Its absolute error thresholds then order
+    the collapses, which they do not at a diagonal of ~0.25 (the Stanford meshes in metres).
+    So ``scaled`` is the stronger baseline, and the fair one.
+    """
+    import fast_simplification
+    import numpy as np
+    import trimesh
+
+    from fitting.decimation import quadric_decimation
+
+    v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
+    vn, fn = fast_simplification.simplify(v, f, target_reduction=1.0 - count / len(f))
+    vs, fs = quadric_decimation(v, f, count)
+    return {
+        "native": trimesh.Trimesh(vn, fn, process=False),
+        "scaled": trimesh.Trimesh(vs, fs, process=False),
+    }

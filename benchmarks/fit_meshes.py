@@ -4,13 +4,16 @@ For every mesh of ``shared/data/meshes`` (Spot with its texture seams merged): 1
 sampled uniformly on its surface (trimesh, seed 0, no added noise), the initial control mesh
 built from the points (``fitting.initial_mesh``) with 500, 2,000 and 5,000 faces (those up to
 60 % of the mesh's own), ``fit_points`` with its defaults, against
-the quadric decimation (trimesh + fast-simplification) of the mesh itself to the same face
-count.  Both are scored on the same every-10th point: RMS point-to-surface distance (exact foot
-points on the limit surface; exact point-to-triangle distances for the decimation), relative to
-the points' bounding-box diagonal.  The decimation sees the true mesh, the fit only the points.
-The other direction is scored too (``*_reverse_rms``): 20,000 area-uniform samples of each
-surface (the fit's limit surface tessellated at level 2) to the true mesh, which sees surface
-where there is none (an open fit's boundary overhanging the data's).
+the quadric decimation (trimesh + fast-simplification) of the mesh itself to the same face count,
+twice (``_cases.quadric_decimations``): in the mesh's own units (``decimation_*``, the protocol
+of ``../shared/data/README.md``) and at a well-conditioned scale (``scaled_decimation_*``,
+``fitting.decimation``; fast-simplification's error thresholds are absolute, so the first is
+worse for small meshes).  All are scored on the same every-10th point: RMS point-to-surface
+distance (exact foot points on the limit surface; exact point-to-triangle distances for the
+decimation), relative to the points' bounding-box diagonal.  The decimation sees the true mesh,
+the fit only the points. The other direction is scored too (``*_reverse_rms``): 20,000
+area-uniform samples of each surface (the fit's limit surface tessellated at level 2) to the true
+mesh, which sees surface where there is none (an open fit's boundary overhanging the data's).
 ``fit_points``' default ``creases="auto"`` tests the points for sharp feature lines
 (``fitting.sharp_features``) and, where it finds them, makes the initial mesh's edges sharper
 than 40° creases; each fit where it did (fandisk, a CAD part) is also run smooth
@@ -35,6 +38,7 @@ from _cases import (
     limit_mesh,
     machine,
     main_or_child,
+    quadric_decimations,
     relative_rms,
     reverse_distances,
     run_case,
@@ -69,19 +73,14 @@ def _mesh(name: str):
     return mesh
 
 
-def decimation(mesh, faces: int):
-    """The baseline: the quadric decimation (fast-simplification) of ``mesh`` (a
-    ``trimesh.Trimesh``, merged and cleaned by trimesh first) to about ``faces`` faces."""
-    import fast_simplification
+def decimations(mesh, faces: int) -> dict:
+    """The baselines (:func:`_cases.quadric_decimations`: ``"native"`` and ``"scaled"``) of
+    ``mesh`` (a ``trimesh.Trimesh``, merged and cleaned by trimesh first) to about ``faces``
+    faces."""
     import trimesh
 
     clean = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
-    vd, fd = fast_simplification.simplify(
-        np.asarray(clean.vertices),
-        np.asarray(clean.faces),
-        target_reduction=1.0 - faces / len(clean.faces),
-    )
-    return trimesh.Trimesh(vd, fd, process=False)
+    return quadric_decimations(clean.vertices, clean.faces, faces)
 
 
 def case(spec: dict) -> dict:
@@ -96,21 +95,22 @@ def case(spec: dict) -> dict:
     pts = np.asarray(trimesh.sample.sample_surface(mesh, POINTS, seed=0)[0], dtype=np.float64)
     diag = float(np.linalg.norm(pts.max(0) - pts.min(0)))
     probe = pts[::10]
-    dec = decimation(mesh, spec["faces"])
-    vd, fd = dec.vertices, dec.faces
-    d_dec = trimesh.proximity.closest_point(dec, probe)[1]
     truth = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
 
     def to_truth(x: np.ndarray) -> np.ndarray:
         return trimesh.proximity.closest_point(truth, x)[1]
 
-    out: dict = {
-        "mesh_faces": len(mesh.faces),
-        "faces": spec["faces"],
-        "decimation_faces": len(fd),
-        "decimation_rms": float(np.sqrt(np.mean(d_dec**2)) / diag),
-        "decimation_reverse_rms": relative_rms(reverse_distances(vd, fd, to_truth), diag),
-    }
+    out: dict = {"mesh_faces": len(mesh.faces), "faces": spec["faces"]}
+    for kind, dec in decimations(mesh, spec["faces"]).items():
+        # "decimation_*" is the native one (the keys of earlier runs), "scaled_decimation_*"
+        # the well-conditioned one.
+        key = "decimation" if kind == "native" else "scaled_decimation"
+        d_dec = trimesh.proximity.closest_point(dec, probe)[1]
+        out[f"{key}_faces"] = len(dec.faces)
+        out[f"{key}_rms"] = float(np.sqrt(np.mean(d_dec**2)) / diag)
+        out[f"{key}_reverse_rms"] = relative_rms(
+            reverse_distances(dec.vertices, dec.faces, to_truth), diag
+        )
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -141,17 +141,16 @@ def case(spec: dict) -> dict:
 
 
 def _print_row(label: str, faces: int, r: dict) -> None:
+    dec = f"{r['decimation_rms']:10.3e} {r['scaled_decimation_rms']:10.3e}"
     if "error" in r:
-        print(
-            f"{label:15s} {faces:5d}  {r['decimation_rms']:10.3e}  {'error':>9s}  "
-            f"{'':5s}  {r['seconds']:5.1f}s  {r['error'][:70]}"
-        )
+        print(f"{label:15s} {faces:5d}  {dec}  error  {r['seconds']:5.1f}s  {r['error'][:70]}")
         return
     ratio = r["fit_rms"] / r["decimation_rms"]
+    scaled = r["fit_rms"] / r["scaled_decimation_rms"]
     print(
-        f"{label:15s} {faces:5d}  {r['decimation_rms']:10.3e}  {r['fit_rms']:9.3e}  "
-        f"{ratio:5.2f}  {r['seconds']:5.1f}s  "
-        f"{r['decimation_reverse_rms']:9.3e} / {r['fit_reverse_rms']:9.3e}"
+        f"{label:15s} {faces:5d}  {dec}  {r['fit_rms']:9.3e}  {ratio:5.2f} {scaled:6.2f}  "
+        f"{r['seconds']:5.1f}s  {r['decimation_reverse_rms']:9.3e} / "
+        f"{r['scaled_decimation_reverse_rms']:9.3e} / {r['fit_reverse_rms']:9.3e}"
     )
 
 
@@ -169,8 +168,8 @@ def main() -> None:
         "meshes": {},
     }
     print(
-        f"{'mesh':15s} {'faces':>5s}  {'decimation':>10s}  {'fit':>9s}  {'ratio':>5s}  "
-        f"{'time':>6s}  surface to data: decimation / fit"
+        f"{'mesh':15s} {'faces':>5s}  {'decimation':>10s} {'scaled':>10s}  {'fit':>9s}  "
+        f"{'ratio':>5s} {'scaled':>6s}  {'time':>6s}  surface to data: decimation / scaled / fit"
     )
     for name in names:
         if not (MESHES / f"{name}.obj").exists():

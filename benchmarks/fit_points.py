@@ -15,7 +15,10 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    speed, which drifts by up to ~30 % between runs.
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
-   counts, scored on the same points (exact point-to-triangle distances).
+   counts, scored on the same points (exact point-to-triangle distances).  Each decimation is
+   made twice (``_cases.quadric_decimations``): in metres, as the issue's figures were, and at
+   a well-conditioned scale, where fast-simplification's absolute error thresholds order its
+   collapses (a stronger baseline).
 4. **Coarse to fine**: ``fit_points(coarse_to_fine=1)`` (a 500-face mesh fitted, subdivided to
    2,000 faces, refitted) against the direct 2,000-face protocol run.
 5. **Foot points** of a million points (the scan, three jittered copies) on a 2,000-face limit
@@ -37,7 +40,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _cases import RESULTS, machine, main_or_child, peak_rss_mb, run_case, save_report
+from _cases import (
+    RESULTS,
+    machine,
+    main_or_child,
+    peak_rss_mb,
+    quadric_decimations,
+    run_case,
+    save_report,
+)
 
 from fitting.lm import CACHE_ENV
 
@@ -146,19 +157,20 @@ def case_method(spec: dict) -> dict:
 def case_decimation(spec: dict) -> dict | None:
     if not REFERENCE.exists():
         return None
-    import fast_simplification
     import trimesh
 
     pts, diag, _ = _scan(spec["quick"])
     ref = trimesh.load(REFERENCE, process=False)
-    v, f = np.asarray(ref.vertices), np.asarray(ref.faces)
     out = {}
     for n in spec["counts"]:
-        vd, fd = fast_simplification.simplify(v, f, target_reduction=1.0 - n / len(f))
-        mesh = trimesh.Trimesh(vd, fd, process=False)
-        sub = pts[::10]
-        _, dist, _ = trimesh.proximity.closest_point(mesh, sub)
-        out[str(n)] = {"faces": len(fd), "rms_every_10th": float(np.sqrt(np.mean(dist**2)) / diag)}
+        row = {}
+        for kind, mesh in quadric_decimations(ref.vertices, ref.faces, n).items():
+            # "native": in metres, the reference figures; "scaled": well-conditioned.
+            _, dist, _ = trimesh.proximity.closest_point(mesh, pts[::10])
+            prefix = "" if kind == "native" else "scaled_"
+            row[f"{prefix}faces"] = len(mesh.faces)
+            row[f"{prefix}rms_every_10th"] = float(np.sqrt(np.mean(dist**2)) / diag)
+        out[str(n)] = row
     return out
 
 
@@ -366,11 +378,17 @@ def main() -> None:
     dec = _run_case("decimation", {"quick": quick, "counts": [1000, 2000, 5000]})
     report["decimation"] = dec
     if dec:
-        print("\nfaces  loopdiff fit (every 10th)  quadric decimation (every 10th)")
+        print(
+            "\nfaces  loopdiff fit (every 10th)  quadric decimation (every 10th): in metres"
+            " / scaled"
+        )
         for n, d in dec.items():
             ours = proto.get(n)
             ours_s = f"{ours['rms_every_10th']:.3e}" if ours else "-"
-            print(f"{n:>5}  {ours_s:>26}  {d['rms_every_10th']:.3e}")
+            print(
+                f"{n:>5}  {ours_s:>26}  {d['rms_every_10th']:.3e} / "
+                f"{d['scaled_rms_every_10th']:.3e}"
+            )
 
     # 4. coarse to fine against the direct fit (the protocol's 2,000-face run)
     c2f = _run_case("coarse_to_fine", {"quick": quick, "faces": 2000, "levels": 1})

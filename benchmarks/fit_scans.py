@@ -3,15 +3,16 @@
 Each of the ten Cyberware views of the Stanford bunny (``../shared/data/bunny-scans``) is one
 open sheet, often in several parts (a view sees an ear or a paw apart from the head), with
 holes where the scanner was occluded.  ``fit_points`` meshes it automatically as an open
-surface (:mod:`fitting.sheet`) and fits it.  The baseline is the scan's own mesh: its range
-grid triangulated (neighbouring samples joined, cells with an edge longer than four times the
-median grid spacing left open, as range-scan meshing does), decimated with quadric collapses
-(``fast_simplification``) to the same face count.  Both are scored by the RMS distance of every
-10th point of the scan to the surface, relative to the scan's bounding-box diagonal; the
-scan's full-resolution grid mesh is scored too (it leaves isolated samples out, so it is not
-a lower bound).  The other direction is scored too (``*_reverse_rms``): 20,000 area-uniform
-samples of each surface (the fit's limit surface tessellated at level 2) to the nearest scan
-point, which sees surface where there is no data (a boundary overhanging the scan's).
+surface (:mod:`fitting.sheet`) and fits it.  The baseline is the scan's own mesh: its range grid
+triangulated (neighbouring samples joined, cells with an edge longer than four times the median
+grid spacing left open, as range-scan meshing does), decimated with quadric collapses
+(``fast_simplification``) to the same face count, in the scan's units (metres) and at a
+well-conditioned scale (``_cases.quadric_decimations``).  All are scored by the RMS distance of
+every 10th point of the scan to the surface, relative to the scan's bounding-box diagonal; the
+scan's full-resolution grid mesh is scored too (it leaves isolated samples out, so it is not a
+lower bound).  The other direction is scored too (``*_reverse_rms``): 20,000 area-uniform samples
+of each surface (the fit's limit surface tessellated at level 2) to the nearest scan point, which
+sees surface where there is no data (a boundary overhanging the scan's).
 
 ``python benchmarks/fit_scans.py [--quick]`` prints a table and writes
 ``benchmarks/results/fit_scans.json`` (``--quick``: bun000 only, ``fit_scans_quick.json``).
@@ -29,6 +30,7 @@ from _cases import (
     machine,
     main_or_child,
     peak_rss_mb,
+    quadric_decimations,
     relative_rms,
     reverse_distances,
     run_case,
@@ -84,7 +86,6 @@ def case(spec: dict) -> dict:
     """One scan at one face count: decimation of its range-grid mesh and the fit."""
     import warnings
 
-    import fast_simplification
     import trimesh
 
     import fitting
@@ -97,10 +98,7 @@ def case(spec: dict) -> dict:
     def to_scan(x: np.ndarray) -> np.ndarray:
         return scan_tree.query(x, workers=-1)[0]
 
-    vd, fd = fast_simplification.simplify(
-        pts, tris, target_reduction=1.0 - spec["faces"] / len(tris)
-    )
-    d_dec = trimesh.proximity.closest_point(trimesh.Trimesh(vd, fd, process=False), probe)[1]
+    decs = quadric_decimations(pts, tris, spec["faces"])
     # The scan's full-resolution mesh scores this: isolated samples (no neighbour within the
     # edge limit) are in no cell, and decimation erodes the ragged boundaries further.
     d_grid = trimesh.proximity.closest_point(trimesh.Trimesh(pts, tris, process=False), probe)[1]
@@ -108,11 +106,18 @@ def case(spec: dict) -> dict:
         "points": len(pts),
         "grid_faces": len(tris),
         "grid_rms": float(np.sqrt(np.mean(d_grid**2)) / diag),
-        "decimation_faces": len(fd),
-        "decimation_rms": float(np.sqrt(np.mean(d_dec**2)) / diag),
-        "decimation_median": float(np.median(d_dec) / diag),
-        "decimation_reverse_rms": relative_rms(reverse_distances(vd, fd, to_scan), diag),
     }
+    for kind, dec in decs.items():
+        # "decimation_*": in the scan's own units (metres); "scaled_decimation_*":
+        # well-conditioned (_cases.quadric_decimations).
+        key = "decimation" if kind == "native" else "scaled_decimation"
+        d_dec = trimesh.proximity.closest_point(dec, probe)[1]
+        out[f"{key}_faces"] = len(dec.faces)
+        out[f"{key}_rms"] = float(np.sqrt(np.mean(d_dec**2)) / diag)
+        out[f"{key}_median"] = float(np.median(d_dec) / diag)
+        out[f"{key}_reverse_rms"] = relative_rms(
+            reverse_distances(dec.vertices, dec.faces, to_scan), diag
+        )
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -160,8 +165,9 @@ def main() -> None:
         "scans": {},
     }
     print(
-        f"{'scan':12s} {'faces':>5s}  {'grid mesh':>9s}  {'decimation':>10s}  {'fit':>9s}  "
-        f"{'ratio':>5s}  {'time':>6s}  parts/loops  surface to data: decimation / fit"
+        f"{'scan':12s} {'faces':>5s}  {'grid mesh':>9s}  {'decimation':>10s} {'scaled':>10s}  "
+        f"{'fit':>9s}  {'ratio':>5s} {'scaled':>6s}  {'time':>6s}  parts/loops  "
+        "surface to data: decimation / scaled / fit"
     )
     for scan in scans:
         rows = {}
@@ -172,11 +178,12 @@ def main() -> None:
                 print(f"{scan:12s} {n:5d}  {r['decimation_rms']:10.3e}  {r['error'][:60]}")
                 continue
             print(
-                f"{scan:12s} {n:5d}  {r['grid_rms']:9.3e}  {r['decimation_rms']:10.3e}  "
-                f"{r['fit_rms']:9.3e}  "
-                f"{r['fit_rms'] / r['decimation_rms']:5.2f}  {r['seconds']:5.1f}s  "
-                f"{r['parts']}/{r['boundary_loops']}  "
-                f"{r['decimation_reverse_rms']:9.3e} / {r['fit_reverse_rms']:9.3e}"
+                f"{scan:12s} {n:5d}  {r['grid_rms']:9.3e}  {r['decimation_rms']:10.3e} "
+                f"{r['scaled_decimation_rms']:10.3e}  {r['fit_rms']:9.3e}  "
+                f"{r['fit_rms'] / r['decimation_rms']:5.2f} "
+                f"{r['fit_rms'] / r['scaled_decimation_rms']:6.2f}  {r['seconds']:5.1f}s  "
+                f"{r['parts']}/{r['boundary_loops']}  {r['decimation_reverse_rms']:9.3e} / "
+                f"{r['scaled_decimation_reverse_rms']:9.3e} / {r['fit_reverse_rms']:9.3e}"
             )
         report["scans"][scan] = rows
     out = save_report(report, __file__, args.quick)

@@ -34,14 +34,15 @@ The pipeline, all on voxel grids:
    24 nearest points (iteratively reweighted against outliers), which removes the grid's bias
    and steps and flattens the bumps that outliers close to the surface leave.
 5. **Decimation** to the requested face count with quadric edge collapses
-   (``fast_simplification``), then repair: the collapses leave a few back-to-back face pairs
-   (valence-2 vertices, non-manifold edges); those are removed, the result is validated with
-   :class:`loopdiff.MeshTopology` and its Euler characteristic compared with the dense surface's,
-   and the decimation is retried with a slightly different target where needed.  At a few
-   hundred faces ``fast_simplification`` can leave non-manifold edges that no retry avoids; then
-   a careful quadric decimator with the link condition finishes from the smallest valid result.
-   Edge flips then break up the fans that collapses leave in flat regions (valence above 8,
-   away from feature lines; :mod:`fitting.flips`).
+   (``fast_simplification`` at a well-conditioned scale, :mod:`fitting.decimation`), then repair:
+   the collapses leave a few back-to-back face pairs (valence-2 vertices, non-manifold edges);
+   those are removed, the result is validated with :class:`loopdiff.MeshTopology` and its Euler
+   characteristic compared with the dense surface's, and the decimation is retried with a
+   slightly different target where needed.  At a few hundred faces ``fast_simplification`` can
+   leave non-manifold edges that no retry avoids; then a careful quadric decimator with the link
+   condition finishes from the smallest valid result. Edge flips then break up the fans that
+   collapses leave in flat regions (valence above 8, away from feature lines;
+   :mod:`fitting.flips`).
 6. **Refinement** (``refine`` iterations, default 3): robust (Cauchy-weighted) point-to-plane
    least squares of the vertex positions against (up to 50,000 of) the points, regularised by
    the membrane energy of the displacement, so that the piecewise-linear mesh itself
@@ -783,14 +784,14 @@ def _decimate(
     """Decimate to ``target`` faces, keeping a valid mesh of Euler characteristic ``euler``
     (closed, or with ``boundary_loops`` boundary loops).
 
-    ``fast_simplification`` does the work; its results are repaired (back-to-back face pairs
-    removed; on open meshes also the smaller fans of bow-tie vertices, which its collapses of
-    edges between two boundary vertices leave) and validated, with a few slightly different
-    targets.  If none is valid, the smallest valid result of a larger target is finished by
-    :func:`_quadric_collapse`.
+    ``fast_simplification`` does the work (:func:`fitting.decimation.quadric_decimation`: at a
+    scale where its absolute error thresholds order the collapses); its results are repaired
+    (back-to-back face pairs removed; on open meshes also the smaller fans of bow-tie vertices,
+    which its collapses of edges between two boundary vertices leave) and validated, with a few
+    slightly different targets.  If none is valid, the smallest valid result of a larger target is
+    finished by :func:`_quadric_collapse`.
     """
-    import fast_simplification
-
+    from .decimation import quadric_decimation
     from .sheet import boundary_loops as loops_of
     from .sheet import edge_components, major_components, without_bowties
 
@@ -806,7 +807,7 @@ def _decimate(
     def attempt(count: int) -> tuple[np.ndarray, np.ndarray] | None:
         if count >= len(tris):
             return verts, tris
-        vd, fd = fast_simplification.simplify(verts, tris, target_count=count)
+        vd, fd = quadric_decimation(verts, tris, count)
         fd = _remove_face_pairs(np.asarray(fd, dtype=np.int64))
         if open_:
             fd = fd[without_bowties(fd)]
