@@ -162,6 +162,22 @@ def test_a_rod_thinner_than_the_voxels_is_meshed_closed_on_a_finer_grid(surface)
     assert volume == pytest.approx(np.pi * 0.05**2 * 10, rel=0.2)
 
 
+def test_the_mesh_does_not_depend_on_the_units_or_position_of_the_points():
+    """The same points in metres, millimetres and far from the origin give meshes equally close
+    to them.  fast_simplification's absolute error thresholds made the mesh of the points at a
+    thousandth of their size (diagonal ~0.004) twice as far: 7.6e-3 against 4.1e-3 here."""
+    s = trimesh.creation.icosphere(4)
+    v = np.asarray(s.vertices)
+    v = v * (1 + 0.2 * np.sin(3 * v[:, [0]]) * np.cos(2 * v[:, [1]]))
+    pts = np.asarray(trimesh.Trimesh(v, s.faces).sample(20_000, seed=2))
+    rms = []
+    for scale, offset in [(1.0, 0.0), (1e-3, 0.0), (1e-3, 50.0), (1e3, 1e5)]:
+        verts, faces = initial_mesh(pts * scale + offset, faces=300, seed=0)
+        mesh = trimesh.Trimesh((verts - offset) / scale, faces, process=False)
+        rms.append(float(np.sqrt(np.mean(trimesh.proximity.closest_point(mesh, pts)[1] ** 2))))
+    assert max(rms) < 1.05 * min(rms), rms
+
+
 def test_is_deterministic():
     pts = sphere_points(3000, np.random.default_rng(7))
     a = initial_mesh(pts, 400, seed=3, resolution=0.05)
