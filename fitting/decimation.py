@@ -24,10 +24,10 @@ fandisk.obj → 5,000         8.3e-5  5.5e-5  2.1e-5  1.2e-6  9.7e-7
 teapot.obj → 2,000          1.3e-3  7.1e-4  3.9e-4  3.5e-4  3.1e-4
 ==========================  ======  ======  ======  ======  ===================
 
-:func:`quadric_decimation` centres and scales the mesh to a diagonal of :data:`DIAGONAL`. If a
-pass misses the target, it runs further passes from where the last one stopped, at a scale ten
-times smaller each time.  It then maps the result back, so the output no longer depends on the
-input's units or position.
+:func:`quadric_decimation` centres and scales the mesh to a diagonal of :data:`DIAGONAL` (or
+``diagonal``). If a pass misses the target, it runs further passes from where the last one
+stopped, at a scale ten times smaller each time.  It then maps the result back, so the output no
+longer depends on the input's units or position.
 
 Started at a diagonal of 10⁴, the bunny's first pass to 500 faces stops at 1,717; the next, at
 10³, reaches 500 (2.5e-3).
@@ -48,7 +48,7 @@ _PASSES = 6
 
 
 def quadric_decimation(
-    vertices: np.ndarray, faces: np.ndarray, target: int
+    vertices: np.ndarray, faces: np.ndarray, target: int, *, diagonal: float = DIAGONAL
 ) -> tuple[np.ndarray, np.ndarray]:
     """Decimate a triangle mesh to about ``target`` faces, independently of its units.
 
@@ -56,6 +56,7 @@ def quadric_decimation(
         vertices: ``(V, 3)`` float vertex positions.
         faces: ``(F, 3)`` integer vertex indices.
         target: the face count wanted; ``fast_simplification`` may stop a face or two below.
+        diagonal: the bounding-box diagonal of the first pass (> 0).
 
     Returns:
         ``(vertices (V', 3) float64, faces (F', 3) int64)``: the decimated mesh in the input's
@@ -74,7 +75,9 @@ def quadric_decimation(
     diag = float(np.linalg.norm(hi - lo))
     if not diag > 0:
         return verts, tris
-    scale = DIAGONAL / diag
+    if not diagonal > 0:
+        raise ValueError(f"diagonal must be positive, got {diagonal!r}")
+    scale = diagonal / diag
     work = (verts - centre) * scale
     for _ in range(_PASSES):
         work, tris = fast_simplification.simplify(work, tris, target_count=target)

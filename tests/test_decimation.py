@@ -63,3 +63,9 @@ def test_a_target_at_or_above_the_face_count_returns_the_mesh(target):
     vd, fd = quadric_decimation(v, f, target)
     np.testing.assert_array_equal(fd, f)
     np.testing.assert_array_equal(vd, v)
+
+
+def test_a_diagonal_that_is_not_positive_is_refused():
+    v, f = _bumpy_sphere(1.0)
+    with pytest.raises(ValueError, match="diagonal must be positive, got 0"):
+        quadric_decimation(v, f, 500, diagonal=0.0)
