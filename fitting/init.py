@@ -95,17 +95,6 @@ _MIN_CAVITY = 8
 #: shape; the bunny's bridged interior has 7,400, a sphere with a hole of 0.7 times its radius
 #: 220 (of a box of 80,000).
 _MIN_CAVITY_FRACTION = 1e-3
-#: The bounding-box diagonal the dense surface is scaled to for its decimation
-#: (:func:`fitting.decimation.quadric_decimation`), which makes the mesh independent of the
-#: data's units.  The decimation alone is best at ~1,000, but fits from 10 were as good. Fit RMS
-#: (100k samples, every 10th point) from 10 / 1,000 / the data's own units (before the scaling):
-#: bunny mesh (2,000 faces) 3.5e-4 / 3.4e-4 / 4.3e-4, Spot (2,000) 2.3e-4 / 2.3e-4 / 2.4e-4,
-#: fandisk (500) 1.7e-4 / 2.2e-4 / 1.7e-4, teapot (500) 3.5e-4 / 4.2e-4 / 3.4e-4, the bunny scan
-#: (2,000) 7.1e-4 / 7.0e-4 / 7.7e-4.  At 10 the sharp-feature test (:mod:`fitting.sharp_features`,
-#: whose thresholds were set on meshes decimated at diagonals 1 to 8) keeps its margin.  Its
-#: highest kinked fraction on smooth shapes is 0.083 at 10, against 0.149 at 1,000 (the bunny at
-#: 5,000 faces) and 0.079 before; on the CAD-like ones the lowest is 0.42, 0.49 and 0.38.
-_DECIMATION_DIAGONAL = 10.0
 #: Nearest points used for the PCA plane of a vertex.
 _MLS_NEIGHBOURS = 24
 #: Points used by the refinement (a random subset of larger clouds).
@@ -818,7 +807,12 @@ def _decimate(
     def attempt(count: int) -> tuple[np.ndarray, np.ndarray] | None:
         if count >= len(tris):
             return verts, tris
-        vd, fd = quadric_decimation(verts, tris, count, diagonal=_DECIMATION_DIAGONAL)
+        # At the decimation's own best scale (a diagonal of 1,000): the mesh no longer depends
+        # on the data's units.  Fits follow their initial mesh chaotically (the quick demo's torus
+        # from diagonals 3 / 10 / 30 / 100 / 1,000: 4.7e-4 / 1.07e-3 / 8.4e-4 / 5.1e-4 / 4.8e-4 of
+        # the diagonal from the true surface, noise 1e-3), so the choice rests on the
+        # decimation's quality, not on a sweep of fits.
+        vd, fd = quadric_decimation(verts, tris, count)
         fd = _remove_face_pairs(np.asarray(fd, dtype=np.int64))
         if open_:
             fd = fd[without_bowties(fd)]
