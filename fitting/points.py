@@ -175,7 +175,7 @@ def fit_points(
             ``weights.point`` fixed.  Adam and L-BFGS always keep it fixed.
         creases: sharp feature lines of the control mesh.  ``"auto"`` (default): where the
             data has sharp feature lines (:func:`fitting.sharp_features.sharp_features`: the
-            points around more than 24 % of the initial mesh's sharp edges kink), every
+            points around more than 27 % of the initial mesh's sharp edges kink), every
             edge of the initial mesh whose dihedral angle exceeds 40° becomes an infinitely
             sharp crease; elsewhere the surface is smooth (``metrics["sharp_features"]`` says
             what the test found).  An angle in degrees tags by that angle alone

@@ -17,22 +17,22 @@ order, and noise raises both residuals alike.  The data is *sharp* when more tha
 :data:`SHARP_FRACTION` of the tested candidates are kinked.
 
 Measured with the initial meshes as :func:`fitting.initial_mesh` now builds them (decimated at
-a fixed scale, :mod:`fitting.decimation`), on 50k and 100k samples of meshes (no noise; the fit
-subset of ``fit_points`` in ``benchmarks/fit_meshes.py``) and on the bunny scans, at 200–5,000
-control faces. The kinked fraction of the tested candidates was:
+a fixed scale, :mod:`fitting.decimation`), on 50k samples of meshes (no noise) and on the merged
+bunny scan, at 200–5,000 control faces, and on the fit subsets of ``benchmarks/fit_meshes.py``
+(100k samples).  The kinked fraction of the tested candidates was:
 
-* 0.39–0.92 on CAD-like shapes: fandisk at 500 / 2,000 / 5,000 faces 0.60–0.74 / 0.72–0.84 /
-  0.54–0.76; a box, a cylinder and a cone at 200 and 1,000 faces.  The lowest, 0.39, is the cone
-  at 200.
-* 0.00–0.145 on smooth ones: Spot, the Stanford bunny mesh, the teapot, suzanne at 500 faces, the
+* 0.50–0.93 on CAD-like shapes: fandisk at 500 / 2,000 / 5,000 faces 0.66–0.72 / 0.72–0.89 /
+  0.65–0.74, and a box, a cylinder and a cone at 200 and 1,000 faces.  The lowest, 0.50, is the
+  cone at 1,000.
+* 0.00–0.149 on smooth ones: Spot, the Stanford bunny mesh, the teapot, suzanne at 500 faces, the
   beetle, a sphere, a capsule, a torus, and the merged bunny scan.  The highest are the bunny mesh
-  at 5,000 faces (0.066–0.145 over samples) and Spot at 2,000 (0.08–0.11).
+  at 5,000 faces (0.127–0.149) and Spot at 2,000 (0.07–0.12).
 
 With the meshes decimated in the data's units, as before, the smooth shapes reached 0.081 and the
 CAD ones went down to 0.35, and the threshold was 0.15.
 
-A fit with as many control faces as the data's own mesh has (Spot's 5,856 faces at 5,000: 0.17;
-suzanne's 968 at 2,000: 0.28, and 0.20 before) sees that mesh's facets as kinks, which they are.
+A fit with as many control faces as the data's own mesh has (Spot's 5,856 faces at 5,000: 0.19;
+suzanne's 968 at 2,000: 0.30, and 0.20 before) sees that mesh's facets as kinks, which they are.
 
 Gaussian noise of 3e-4 of the diagonal left fandisk at 0.63 (with the earlier initial meshes).
 With 1e-3 its kinks drown (0.07 at 500 faces): such data is taken as smooth, although creases
@@ -68,10 +68,10 @@ AUTO_CREASE_ANGLE = 40.0
 #: An edge is kinked when the kink lowers the residual RMS of the data around it by this factor.
 KINK_RATIO = 3.0
 #: The data is sharp when more than this fraction of the tested candidate edges are kinked
-#: (about the geometric mean of the highest smooth shape's 0.145 and the lowest CAD shape's
-#: 0.39 measured, module docstring; it was 0.15 for the initial meshes decimated in the data's
-#: units, whose smooth fractions reached 0.081).
-SHARP_FRACTION = 0.24
+#: (about the geometric mean of the highest smooth shape's 0.149 and the lowest CAD shape's
+#: 0.50 measured, module docstring; it was 0.15 for the initial meshes decimated in the data's
+#: units, whose smooth fractions reached 0.081 and CAD ones went down to 0.35).
+SHARP_FRACTION = 0.27
 #: At least this many candidate edges must be testable for the data to be called sharp.
 MIN_TESTED = 12
 #: At most this many candidates (a random choice) are tested: the fraction needs no more.
