@@ -107,6 +107,29 @@ def limit_mesh(result, level: int = 2):
     return pts.numpy(), tris.numpy()
 
 
+def score_decimations(decs: dict, probe, diag: float, to_data: Callable, median: bool = False):
+    """``{"decimation_faces", "decimation_rms", ["decimation_median",]
+    "decimation_reverse_rms", "scaled_decimation_..."}`` of :func:`quadric_decimations`'
+    ``decs``: RMS (and median) of the ``probe`` points' exact distances to each, relative to
+    ``diag``, and the reverse RMS (:func:`reverse_distances` to ``to_data``).  The native one
+    keeps the keys of earlier runs (``decimation_*``)."""
+    import numpy as np
+    import trimesh
+
+    out: dict = {}
+    for kind, dec in decs.items():
+        key = "decimation" if kind == "native" else "scaled_decimation"
+        d_dec = trimesh.proximity.closest_point(dec, probe)[1]
+        out[f"{key}_faces"] = len(dec.faces)
+        out[f"{key}_rms"] = float(np.sqrt(np.mean(d_dec**2)) / diag)
+        if median:
+            out[f"{key}_median"] = float(np.median(d_dec) / diag)
+        out[f"{key}_reverse_rms"] = relative_rms(
+            reverse_distances(dec.vertices, dec.faces, to_data), diag
+        )
+    return out
+
+
 def quadric_decimations(vertices, faces, count: int) -> dict:
     """The baselines: the quadric decimation of the mesh ``(vertices, faces)`` to about
     ``count`` faces, as ``{"native": trimesh.Trimesh, "scaled": trimesh.Trimesh}``.

@@ -43,6 +43,7 @@ from _cases import (
     reverse_distances,
     run_case,
     save_report,
+    score_decimations,
 )
 
 HERE = Path(__file__).resolve().parent
@@ -101,16 +102,7 @@ def case(spec: dict) -> dict:
         return trimesh.proximity.closest_point(truth, x)[1]
 
     out: dict = {"mesh_faces": len(mesh.faces), "faces": spec["faces"]}
-    for kind, dec in decimations(mesh, spec["faces"]).items():
-        # "decimation_*" is the native one (the keys of earlier runs), "scaled_decimation_*"
-        # the well-conditioned one.
-        key = "decimation" if kind == "native" else "scaled_decimation"
-        d_dec = trimesh.proximity.closest_point(dec, probe)[1]
-        out[f"{key}_faces"] = len(dec.faces)
-        out[f"{key}_rms"] = float(np.sqrt(np.mean(d_dec**2)) / diag)
-        out[f"{key}_reverse_rms"] = relative_rms(
-            reverse_distances(dec.vertices, dec.faces, to_truth), diag
-        )
+    out.update(score_decimations(decimations(mesh, spec["faces"]), probe, diag, to_truth))
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

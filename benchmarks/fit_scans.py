@@ -35,6 +35,7 @@ from _cases import (
     reverse_distances,
     run_case,
     save_report,
+    score_decimations,
 )
 from scipy.spatial import cKDTree
 
@@ -107,17 +108,7 @@ def case(spec: dict) -> dict:
         "grid_faces": len(tris),
         "grid_rms": float(np.sqrt(np.mean(d_grid**2)) / diag),
     }
-    for kind, dec in decs.items():
-        # "decimation_*": in the scan's own units (metres); "scaled_decimation_*":
-        # well-conditioned (_cases.quadric_decimations).
-        key = "decimation" if kind == "native" else "scaled_decimation"
-        d_dec = trimesh.proximity.closest_point(dec, probe)[1]
-        out[f"{key}_faces"] = len(dec.faces)
-        out[f"{key}_rms"] = float(np.sqrt(np.mean(d_dec**2)) / diag)
-        out[f"{key}_median"] = float(np.median(d_dec) / diag)
-        out[f"{key}_reverse_rms"] = relative_rms(
-            reverse_distances(dec.vertices, dec.faces, to_scan), diag
-        )
+    out.update(score_decimations(decs, probe, diag, to_scan, median=True))
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

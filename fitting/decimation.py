@@ -66,6 +66,8 @@ def quadric_decimation(
     """
     import fast_simplification
 
+    if not diagonal > 0:
+        raise ValueError(f"diagonal must be positive, got {diagonal!r}")
     verts = np.asarray(vertices, dtype=np.float64)
     tris = np.asarray(faces, dtype=np.int64)
     if len(tris) <= target or len(verts) == 0:
@@ -75,8 +77,6 @@ def quadric_decimation(
     diag = float(np.linalg.norm(hi - lo))
     if not diag > 0:
         return verts, tris
-    if not diagonal > 0:
-        raise ValueError(f"diagonal must be positive, got {diagonal!r}")
     scale = diagonal / diag
     work = (verts - centre) * scale
     for _ in range(_PASSES):
