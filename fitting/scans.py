@@ -62,10 +62,11 @@ POINT_FORMATS: tuple[str, ...] = (
     ".txt",
     ".csv",
     ".pts",
+    ".asc",
     ".npy",
     ".npz",
 )
-_TEXT_FORMATS = (".xyz", ".txt", ".csv", ".pts")
+_TEXT_FORMATS = (".xyz", ".txt", ".csv", ".pts", ".asc")
 
 #: Area samples per mesh file for ``load_scan(mesh_samples="auto")`` (``loopdiff fit-points``'
 #: default): as many as a fit's default subset of 2,000 faces.  A mesh's vertices can sample its
@@ -163,8 +164,9 @@ def load_points(path: PathLike) -> np.ndarray:
       duplicates are merged (first occurrence kept, file order otherwise).
     - ``.npy``: an ``(N, >= 3)`` numeric array (first three columns); ``.npz``: its
       ``points`` array (else ``vertices``, else its only one).  Nothing is unpickled.
-    - ``.xyz``, ``.txt``, ``.csv``, ``.pts``: one point per line, columns separated by whitespace
-      and/or commas; the first three columns are ``x y z`` and further columns (intensity, colour,
+    - ``.xyz``, ``.txt``, ``.csv``, ``.pts``, ``.asc``: one point per line, columns separated by
+      whitespace, commas and/or semicolons (as some European-locale exporters write CSV); the
+      first three columns are ``x y z`` and further columns (intensity, colour,
       normals) are ignored.  Blank lines and lines starting with ``#`` are skipped, and so is one
       header line before the data whose first field is not a number (``x,y,z``) or, as written by
       ``.pts`` exporters, that holds a single integer (the point count).
@@ -409,14 +411,15 @@ def _read_obj_vertices(path: Path) -> np.ndarray:
 
 
 def _read_text_points(path: Path) -> np.ndarray:
-    """Whitespace/comma separated columns, first three are x y z (XYZ / TXT / CSV / PTS)."""
+    """Whitespace/comma/semicolon separated columns, first three are x y z (XYZ / TXT / CSV /
+    PTS / ASC)."""
     lines = []
     numbers = []
     with open(path, encoding="latin-1") as fh:
         for lineno, line in enumerate(fh, start=1):
             s = line.strip()
             if s and not s.startswith("#"):
-                lines.append(s.replace(",", " "))
+                lines.append(s.replace(",", " ").replace(";", " "))
                 numbers.append(lineno)
     if not lines:
         return np.zeros((0, 3))

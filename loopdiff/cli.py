@@ -1089,7 +1089,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Fit the limit surface of a control mesh to points (fitting.fit_points): exact foot "
             "points alternate with a solve for the control vertices.  Points come from SCAN "
-            "files (PLY, OBJ, OFF, STL, XYZ/TXT/CSV/PTS, NPY/NPZ; concatenated as they are) or "
+            "files (PLY, OBJ, OFF, STL, XYZ/TXT/CSV/PTS/ASC, NPY/NPZ; concatenated as they are) or "
             "from the registered scans of a Stanford .conf file.  Writes control.obj, control.ply, "
             "limit.ply, metrics.json, a checkpoint and pictures to OUTDIR; Ctrl-C stops with "
             "the best mesh so far on disk."

@@ -192,6 +192,17 @@ def test_text_formats_exact(tmp_path, ext):
     np.testing.assert_array_equal(load_points(path), p)
 
 
+def test_semicolon_columns_and_asc(tmp_path):
+    # Semicolon-separated exports (CSV in locales whose decimal mark is the comma, here with a
+    # point) and CloudCompare's .asc: the first three columns are the point.
+    p = cloud(12)
+    rows = [";".join(repr(float(x)) for x in r) + ";7" for r in p]
+    (tmp_path / "s.csv").write_text("x;y;z;label\n" + "\n".join(rows) + "\n")
+    np.testing.assert_array_equal(load_points(tmp_path / "s.csv"), p)
+    (tmp_path / "c.asc").write_text("\n".join(" ".join(repr(float(x)) for x in r) for r in p))
+    np.testing.assert_array_equal(load_points(tmp_path / "c.asc"), p)
+
+
 def test_xyz_mixed_separators_and_uppercase_extension(tmp_path):
     path = tmp_path / "c.XYZ"
     path.write_text("1, 2, 3\n4 5 6\n7,8,9,10\n")
