@@ -58,7 +58,13 @@ class FitWeights:
         thin_plate: bending energy of the limit surface.
         laplacian: umbrella smoothness of the control mesh.
         robust: ``"cauchy"`` (default; redescending, so outliers lose their influence),
-            ``"huber"`` or ``None``.
+            ``"huber"``, ``"geman-mcclure"`` (Cauchy's weight squared: an outlier's pull falls
+            off as ``1/d³`` instead of ``1/d``) or ``None``.  Geman–McClure is not the default
+            because it also discounts what the initial mesh lacks: the teapot sampled (500
+            faces), whose initial mesh has no spout, fitted 2.1e-3 of the diagonal with it
+            against 4.2e-4 with Cauchy (the bunny scan at 2,000 faces: 7.05e-4 against
+            7.04e-4).  Isolated stray points are not fitted at all
+            (:func:`fitting.outliers.sparse_points`).
         robust_scale: robust threshold as a multiple of the median distance.
         robust_floor: ... but at least this fraction of the data's bounding-box diagonal.  On
             clean data (points sampled from a mesh) the distances are model error, not noise:
@@ -161,7 +167,9 @@ def robust_weights(
         return np.minimum(1.0, c / np.maximum(distance, 1e-300))
     if kind == "cauchy":
         return 1.0 / (1.0 + (distance / c) ** 2)
-    raise ValueError(f"robust must be 'huber', 'cauchy' or None, got {kind!r}")
+    if kind == "geman-mcclure":
+        return 1.0 / (1.0 + (distance / c) ** 2) ** 2
+    raise ValueError(f"robust must be 'huber', 'cauchy', 'geman-mcclure' or None, got {kind!r}")
 
 
 def _ell(w: torch.Tensor, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -18,6 +18,26 @@ size because it is large, and stray clumps near the object because they are near
 range scans of the bunny have clumps of 14–160 points 5–14 % of the diagonal away from the
 rest, which the open meshes of :mod:`fitting.sheet` cover with parts of their own.  What is
 flagged are points that would stretch the scale by more than a factor of about two.
+
+:func:`sparse_points` finds the other kind: stray points scattered *among and around* the
+object, too close to be far and too many for the robust loss.  Such a point has no neighbours:
+its :data:`SPARSE_NEIGHBOURS`-th nearest neighbour lies more than :data:`SPARSE_RATIO` times
+the median of that distance away.  Clumps of stray points (a fragment of the room) are not
+isolated; they stay for the robust loss and the initial mesh's part selection.  Measured
+(fraction of the points flagged):
+
+* 0 on the merged bunny scan, the sphere-on-a-table scene, a noisy terrain and 30k samples of
+  Spot, fandisk, suzanne and the beetle; 0.03–0.04 % on the single range scans bun000,
+  ear_back and top3 (stray returns, and their sparsest grazing-angle samples);
+* a plane sampled ten times more sparsely on one half (that half's neighbour distances ~3×
+  the other's): 0.45 % of the sparse half (at a ratio of 4: 7 %);
+* 88–90 % of 2–20 % uniform outliers in the bounding box of 50k points on a unit sphere (the
+  rest lie near the sphere or near each other), and none of the sphere's points.
+
+Without it 10 % of such outliers wrecked the fit: a valence-3 control vertex with small faces,
+seen by few points, was pulled 2 units off the sphere by the outliers' Cauchy weights (whose
+influence falls off only as ``1/distance``), and with 20 % the outliers were meshed into the
+initial surface.  Sixteen neighbours caught fewer outliers (83–85 %) at the same ratio.
 """
 
 from __future__ import annotations
@@ -27,12 +47,29 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["FAR_FRACTION", "FAR_MARGIN", "data_diagonal", "describe_far", "far_points"]
+__all__ = [
+    "FAR_FRACTION",
+    "FAR_MARGIN",
+    "SPARSE_NEIGHBOURS",
+    "SPARSE_RATIO",
+    "data_diagonal",
+    "describe_far",
+    "describe_sparse",
+    "far_points",
+    "sparse_points",
+]
 
 #: A far cluster holds fewer than this fraction of the points (more is a part of the data).
 FAR_FRACTION = 0.01
 #: How far from the bulk box a far cluster starts, as a multiple of the box's diagonal.
 FAR_MARGIN = 0.5
+#: The neighbour whose distance measures how isolated a point is (:func:`sparse_points`).
+SPARSE_NEIGHBOURS = 8
+#: A point is isolated when that distance exceeds this multiple of its median over the data.
+SPARSE_RATIO = 5.0
+#: Points of the reference sample the neighbour distances are measured in (a random subset of
+#: larger clouds: the ratio is scale-free, and 3M queries against the full cloud took 14 s).
+_SPARSE_REFERENCE = 100_000
 #: Percentiles of each coordinate that bound the bulk of the data.
 _BULK_PERCENTILES = (2.0, 98.0)
 #: Cluster cell size, as a fraction of the bulk box's diagonal.
@@ -75,6 +112,43 @@ def far_points(points: np.ndarray) -> np.ndarray:
     central[point_label[inside]] = True
     far_cluster = ~central & (count < FAR_FRACTION * n)
     return far_cluster[point_label]
+
+
+def sparse_points(points: np.ndarray, seed: int = 0) -> np.ndarray:
+    """``(N,)`` bool: the isolated points of ``points`` ``(N, 3)`` (module docstring).
+
+    Distances are measured to a random reference sample of at most ``_SPARSE_REFERENCE``
+    points (``seed``), not counting the point itself; the cost is one k-nearest-neighbour query
+    per point (0.6 s for 362k points, 4.7 s for 3M).  Fewer than ``4 · SPARSE_NEIGHBOURS``
+    points, or data where most points coincide, give none.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    n, k = len(pts), SPARSE_NEIGHBOURS
+    if n < 4 * k:
+        return np.zeros(n, dtype=bool)
+    rng = np.random.default_rng(seed)
+    ref = (
+        np.sort(rng.choice(n, _SPARSE_REFERENCE, replace=False)) if n > _SPARSE_REFERENCE else None
+    )
+    tree = cKDTree(pts if ref is None else pts[ref])
+    dist = tree.query(pts, k=k + 1, workers=-1)[0]
+    # A point of the reference sample finds itself first (distance 0): skip that one.  So does
+    # an exact duplicate, which is not isolated either way.
+    d = np.where(dist[:, 0] == 0.0, dist[:, k], dist[:, k - 1])
+    scale = float(np.median(d))
+    if not scale > 0:
+        return np.zeros(n, dtype=bool)
+    return d > SPARSE_RATIO * scale
+
+
+def describe_sparse(sparse: np.ndarray) -> str:
+    """A sentence naming how many points :func:`sparse_points` found isolated."""
+    count = int(sparse.sum())
+    return (
+        f"{count} of {len(sparse)} points ({100.0 * count / len(sparse):.1f} %) are isolated "
+        f"(their {SPARSE_NEIGHBOURS}th nearest neighbour is over {SPARSE_RATIO:g} times the "
+        "median such distance away): stray points, measured but not fitted"
+    )
 
 
 def _unique_cells(ijk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

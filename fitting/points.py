@@ -24,6 +24,7 @@ import json
 import os
 import tempfile
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +38,7 @@ from loopdiff import LoopSurface
 
 from .lm import load_solver, solve_lm
 from .objective import FitWeights, basis_width, build_terms, laplacian_rows, thin_plate_rows
-from .outliers import data_diagonal, far_points
+from .outliers import data_diagonal, describe_sparse, far_points, sparse_points
 from .projection import FootPoints, foot_points
 from .scans import check_points
 from .sharp_features import AUTO_CREASE_ANGLE, SharpFeatures, sharp_features
@@ -50,6 +51,9 @@ METHODS = ("lm", "adam", "lbfgs")
 #: final metrics (362k points) took 2.5 s instead of 3.5 s with 1e-9, and the RMS agreed to
 #: 7 digits for every tolerance from 1e-9 to 1e-5.
 _FOOT_TOLERANCE = 1e-7
+#: Warn when more than this fraction of the points are isolated (single range scans have
+#: 0.05–0.08 % of stray returns, which need no warning).
+_SPARSE_WARNING = 0.01
 #: ``sample="auto"``: fit on at least ``_MIN_SAMPLE`` points and at least ``_POINTS_PER_FACE``
 #: per control face.  100k points sampled from the Stanford bunny mesh / fandisk, 5,000 faces,
 #: RMS of every 10th point: 30k points (6 per face) 2.28e-4 / 6.47e-5 in 27 / 22 s, 60k
@@ -85,12 +89,14 @@ class FitResult:
             ``iteration`` (solves so far), ``seconds`` (when it was produced), ``loss`` (of the
             solve that produced it), ``rms``, ``rms_trimmed`` (closest 99 % of the points) and
             ``max`` distances relative to the data's diagonal (the bounding box of the points
-            without far outliers, :func:`fitting.outliers.data_diagonal`), on the fitting
-            subset, and ``point_weight`` (the point-to-point weight of that solve; see
+            without far and isolated outliers, :func:`fitting.outliers.data_diagonal`), on the
+            fitting subset, and ``point_weight`` (the point-to-point weight of that solve; see
             ``adaptive_damping``).
-        metrics: final metrics on *all* points, far outliers included: ``rms, mean, max, p95,
-            p99`` (relative), the diagonal, counts (``far_points``: how many lie far outside
-            the rest, :func:`fitting.outliers.far_points`), time, status (``"converged"``,
+        metrics: final metrics on *all* points, far and isolated outliers included: ``rms,
+            mean, max, p95, p99`` (relative), the diagonal, counts (``far_points``: how many lie
+            far outside the rest, :func:`fitting.outliers.far_points`; ``sparse_points``: how
+            many are isolated strays, :func:`fitting.outliers.sparse_points`; neither kind is
+            fitted), time, status (``"converged"``,
             ``"iterations"``, ``"time"``, ``"interrupted"``, ``"stopped"`` by ``callback``).
         method: the solver used.
         distances: ``(N,)`` final point-to-limit-surface distances of all points.
@@ -238,8 +244,9 @@ def fit_points(
     _subset_size(sample, 1)  # a bad value fails before the initial mesh is built
     pts = check_points(points)
     init = _as_init(init)
-    far = far_points(pts)  # stray clumps far away must not set the scale (fitting.outliers)
-    diag = data_diagonal(pts, far)
+    far, sparse = _stray_points(pts, seed, warn=True)
+    stray = far | sparse
+    diag = data_diagonal(pts, stray)
     if diag <= 0:
         raise ValueError("points are all identical: there is no surface to fit")
     weights = weights or FitWeights()
@@ -264,13 +271,16 @@ def fit_points(
     if resume is None and init is None:
         from .init import initial_mesh
 
-        v0, f0 = initial_mesh(pts, faces=faces, seed=seed, surface=surface)
+        v0, f0 = initial_mesh(
+            pts[~sparse] if sparse.any() else pts, faces=faces, seed=seed, surface=surface
+        )
     init_seconds = time.perf_counter() - t_init
     x = torch.from_numpy(np.array(v0, dtype=np.float64))
-    # Far points are measured in the final metrics but not fitted: their robust weight is ~0
-    # anyway, and in the subset's RMS they would swamp the convergence test and the choice
-    # of the best iterate.
-    subset = _fit_subset(pts[~far], _subset_size(sample, len(f0)), seed)
+    # Far and isolated points are measured in the final metrics but not fitted: a far one's
+    # robust weight is ~0 anyway, and in the subset's RMS they would swamp the convergence test
+    # and the choice of the best iterate; isolated ones around the object, many enough, pull
+    # the control vertices that few points see (fitting.outliers).
+    subset = _fit_subset(pts[~stray], _subset_size(sample, len(f0)), seed)
     sub_t = torch.from_numpy(subset)
     tree = cKDTree(subset)
     detected: SharpFeatures | None = None
@@ -392,6 +402,7 @@ def fit_points(
         "diagonal": diag,
         "points": len(pts),
         "far_points": int(far.sum()),
+        "sparse_points": int(sparse.sum()),
         "fit_points": len(subset),
         "control_vertices": len(x_best),
         "control_faces": len(f0),
@@ -422,6 +433,19 @@ def fit_points(
     return result
 
 
+def _stray_points(pts: np.ndarray, seed: int, warn: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(far, sparse)`` masks of ``pts``: clumps far away, which must not set the scale
+    (:func:`fitting.outliers.far_points`), and isolated stray points among and around the
+    object (:func:`fitting.outliers.sparse_points`).  Both are measured in the final metrics
+    but neither meshed nor fitted.  ``warn``: when more than :data:`_SPARSE_WARNING` of the
+    points are isolated."""
+    far = far_points(pts)
+    sparse = sparse_points(pts, seed=seed) & ~far
+    if warn and sparse.sum() > _SPARSE_WARNING * len(pts):
+        warnings.warn(describe_sparse(sparse), RuntimeWarning, stacklevel=3)
+    return far, sparse
+
+
 def _fit_coarse_to_fine(
     points: object,
     init: object,
@@ -438,12 +462,14 @@ def _fit_coarse_to_fine(
     """
     pts = check_points(points)
     init = _as_init(init)
+    # The last stage warns about isolated points, when it sees all of them.
+    far, sparse = _stray_points(pts, options["seed"], warn=False)
     t_init = time.perf_counter()
     if init is None:
         from .init import initial_mesh
 
         v, f = initial_mesh(
-            pts,
+            pts[~sparse] if sparse.any() else pts,
             faces=max(faces // 4**levels, 20),
             seed=options["seed"],
             surface=options["surface"],
@@ -458,13 +484,12 @@ def _fit_coarse_to_fine(
     # draws the same subset.
     sample = _subset_size(options["sample"], len(f) * 4**levels)
     options = {**options, "sample": sample}
-    far = far_points(pts)
-    subset = _fit_subset(pts[~far], sample, seed)  # as the last stage draws it
+    subset = _fit_subset(pts[~(far | sparse)], sample, seed)  # as the last stage draws it
     # Tagged (or detected, "auto") on the coarse mesh, carried through every subdivision.
     sharp, detected = _creases(
         _renumbered(options.pop("creases"), init, v), v, f, points=subset, seed=seed
     )
-    ratio = data_diagonal(subset) / data_diagonal(pts, far)
+    ratio = data_diagonal(subset) / data_diagonal(pts, far | sparse)
     t0 = time.perf_counter()
     history: list[dict[str, float]] = []
     stages = []

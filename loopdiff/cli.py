@@ -628,6 +628,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     # Imported by name so that mypy (configured for loopdiff only) does not follow into the
     # fitting package, which is type-checked on its own.
     fitting = importlib.import_module("fitting")
+    objective = importlib.import_module("fitting.objective")
 
     if not args.scans and args.conf is None:
         raise InputError("fit-points", "give point files (SCAN...) or --conf FILE")
@@ -687,6 +688,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             adaptive_damping=not args.fixed_damping,
             creases=creases,
             surface=args.surface,
+            weights=objective.FitWeights(robust=None if args.robust == "none" else args.robust),
         )
     except ValueError as exc:
         raise InputError(source, str(exc)) from exc
@@ -700,6 +702,11 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     out.say(
         f"{m['points']} points ({m['fit_points']} fitted"
         + (f"; {m['far_points']} far outliers measured, not fitted" if m.get("far_points") else "")
+        + (
+            f"; {m['sparse_points']} isolated strays measured, not fitted"
+            if m.get("sparse_points")
+            else ""
+        )
         + "), control mesh "
         f"{m['control_vertices']} vertices / {m['control_faces']} faces"
         + (f", {m['creases']} crease edges" if m.get("creases") else "")
@@ -1143,6 +1150,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="fit a mesh with 4^N times fewer faces (or --init) first, then N times: "
         "Loop-subdivide and refit",
+    )
+    p.add_argument(
+        "--robust",
+        choices=("cauchy", "geman-mcclure", "huber", "none"),
+        default="cauchy",
+        help="robust loss of the distances: cauchy (default); geman-mcclure for data with "
+        "many stray points near the object (also discounts parts the initial mesh lacks); "
+        "none: least squares",
     )
     p.add_argument(
         "--fixed-damping",

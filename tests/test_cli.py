@@ -583,6 +583,29 @@ def test_fit_points_fixed_damping_reaches_fit_points(ico: Path, monkeypatch) -> 
     assert seen == [True, False]
 
 
+def test_fit_points_robust_reaches_fit_points(ico: Path, monkeypatch) -> None:
+    # --robust chooses FitWeights.robust (in-process, with a fake fit_points, as above).
+    import fitting
+
+    seen = []
+
+    def fake(points, **kwargs):
+        seen.append(kwargs["weights"].robust)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(fitting, "fit_points", fake)
+    np.savetxt(ico.parent / "few.xyz", np.random.default_rng(1).normal(size=(50, 3)))
+    from loopdiff.cli import main
+
+    for extra in ([], ["--robust", "geman-mcclure"], ["--robust", "none"]):
+        code = main(
+            ["fit-points", str(ico.parent / "few.xyz"), "-o", str(ico.parent / "o"), *extra]
+        )
+        assert code != 0  # the fake's ValueError becomes an input error
+    assert seen == ["cauchy", "geman-mcclure", None]
+    assert main(["fit-points", str(ico.parent / "few.xyz"), "-o", "x", "--robust", "tukey"]) == 2
+
+
 def test_fit_points_mesh_samples(ico: Path, monkeypatch, capsys) -> None:
     # A mesh file's data is its vertices and area samples of its faces: 30,000 by default,
     # --mesh-samples N or 0 (vertices only).  In-process, with a fake fit_points, as above.  A

@@ -101,6 +101,11 @@ def test_robust_weights_cauchy_huber_and_floor():
     np.testing.assert_allclose(floored[3], 1.0 / (1.0 + 0.01))
     assert robust_weights(d, "cauchy", 1.5, floor=1.0)[3] == cauchy[3]  # below c: no effect
     np.testing.assert_array_equal(robust_weights(d, None, 1.5), np.ones(5))
+    # Geman-McClure: the square of Cauchy's weight, so an outlier's pull (weight x distance)
+    # falls off as 1 / distance³ instead of 1 / distance.
+    gm = robust_weights(d, "geman-mcclure", 1.5)
+    np.testing.assert_allclose(gm, cauchy**2)
+    assert gm[-1] * d[-1] < 1e-3 * cauchy[-1] * d[-1]
     with pytest.raises(ValueError, match="robust must be"):
         robust_weights(d, "tukey", 1.5)
 

@@ -1,14 +1,16 @@
-"""Far outliers (fitting.outliers): found by clustering, left out of the scale and the mesh."""
+"""Outliers (fitting.outliers): far clumps found by clustering, left out of the scale and the
+mesh; isolated strays found by their neighbour distances, left out of the fit."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 import fitting
 from fitting.init import initial_mesh
-from fitting.outliers import _unique_cells, data_diagonal, far_points
+from fitting.outliers import _unique_cells, data_diagonal, far_points, sparse_points
 
 
 def _sphere(n: int = 20_000, seed: int = 0) -> np.ndarray:
@@ -105,3 +107,68 @@ def test_fit_points_scales_by_the_data_and_fits_without_far_points():
     assert res.distances is not None and res.distances[-20:].min() > 1.5  # and measured
     near = res.distances[:-20] / res.metrics["diagonal"]
     assert np.sqrt(np.mean(near**2)) < 2e-3
+
+
+# ---------------------------------------------------------------------------- isolated points
+def _box_outliers(n: int, seed: int = 5) -> np.ndarray:
+    """``n`` points uniform in the cube [-1.5, 1.5]³ around the unit sphere."""
+    return np.random.default_rng(seed).uniform(-1.5, 1.5, (n, 3))
+
+
+def _isolated(pts: np.ndarray) -> np.ndarray:
+    return np.abs(np.linalg.norm(pts, axis=1) - 1.0) > 0.02
+
+
+@pytest.mark.parametrize("fraction", [0.02, 0.1, 0.2])
+def test_uniform_outliers_are_isolated_and_the_surface_is_not(fraction):
+    sphere = _sphere(50_000)  # the outliers' share of a bounding box: 2-20 % of the points
+    pts = np.vstack([sphere, _box_outliers(int(fraction * len(sphere)))])
+    sparse = sparse_points(pts)
+    assert not sparse[: len(sphere)].any()
+    off = _isolated(pts[len(sphere) :])  # the few that fell onto the sphere are not strays
+    assert sparse[len(sphere) :][off].mean() > 0.85
+
+
+def test_clean_and_unevenly_sampled_surfaces_have_no_isolated_points():
+    mesh = trimesh.creation.torus(1.0, 0.2)
+    torus = np.asarray(trimesh.sample.sample_surface(mesh, 20_000, seed=0)[0])
+    assert not sparse_points(torus).any()
+    # A plane sampled 10x more densely on one half (spacings ~3x apart): the sparse half is
+    # not thinned (only the tail of its neighbour distances, 0.45 % of it, passes 5x).
+    rng = np.random.default_rng(3)
+    dense = np.c_[rng.uniform(-1, 0, 20_000), rng.uniform(-1, 1, 20_000), np.zeros(20_000)]
+    thin = np.c_[rng.uniform(0, 1, 2_000), rng.uniform(-1, 1, 2_000), np.zeros(2_000)]
+    uneven = sparse_points(np.vstack([dense, thin]))
+    assert not uneven[:20_000].any() and uneven[20_000:].mean() < 0.01
+    # A small separate clump (a fragment of the room behind the object) is not isolated.
+    clump = rng.normal(scale=0.02, size=(40, 3)) + np.array([0.0, 0.0, 2.0])
+    assert not sparse_points(np.vstack([torus, clump]))[-40:].any()
+
+
+def test_isolated_points_against_a_reference_sample():
+    # Above the reference size the distances are taken to a random sample: the same verdict.
+    sphere = _sphere(150_000, seed=4)
+    pts = np.vstack([sphere, _box_outliers(3_000)])
+    sparse = sparse_points(pts)
+    assert not sparse[: len(sphere)].any()
+    assert sparse[len(sphere) :][_isolated(pts[len(sphere) :])].mean() > 0.85
+    tiny = _sphere(20)
+    assert not sparse_points(tiny).any()  # too few points to judge
+
+
+def test_fit_points_is_not_wrecked_by_ten_percent_uniform_outliers():
+    # 10 % of the points uniform in the sphere's bounding box.  Fitted with them (Cauchy
+    # weights, whose influence decays only as 1 / distance), control vertices that few points
+    # see were pulled off the sphere: this very fit, with every point fitted, ended with a
+    # radial deviation of 0.24 RMS and 1.19 at most.  The isolated ones are measured, not fitted.
+    sphere = _sphere(50_000, seed=6)
+    pts = np.vstack([sphere, _box_outliers(5_000, seed=7)])
+    with pytest.warns(RuntimeWarning, match=r"points \(\d+\.\d %\) are isolated"):
+        res = fitting.fit_points(pts, faces=2000, iterations=3, progress=False)
+    assert res.metrics["sparse_points"] > 0.85 * _isolated(pts[50_000:]).sum()
+    assert res.metrics["fit_points"] == 30_000  # drawn from the points that are not isolated
+    grid = res.surface.tessellation(2)
+    face, uv = torch.from_numpy(grid.face), torch.from_numpy(grid.uv)
+    radius = np.linalg.norm(res.surface(torch.from_numpy(res.vertices), face, uv).numpy(), axis=1)
+    assert np.sqrt(np.mean((radius - 1.0) ** 2)) < 2e-3  # 8.0e-4 measured
+    assert np.abs(radius - 1.0).max() < 0.1  # 0.031: a bump where a few strays are left
