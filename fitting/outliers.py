@@ -26,9 +26,10 @@ the median of that distance away.  Clumps of stray points (a fragment of the roo
 isolated; they stay for the robust loss and the initial mesh's part selection.  Measured
 (fraction of the points flagged):
 
-* 0 on the merged bunny scan, the sphere-on-a-table scene, a noisy terrain and 30k samples of
-  Spot, fandisk, suzanne and the beetle; 0.03–0.04 % on the single range scans bun000,
-  ear_back and top3 (stray returns, and their sparsest grazing-angle samples);
+* one point of the merged bunny scan (a stray return 7.9 cm from its nearest neighbour), and
+  none of the sphere-on-a-table scene, a noisy terrain and 30k samples of
+  Spot, fandisk, suzanne and the beetle; 2–28 points (0.005–0.09 %) of each of the ten
+  single range scans (stray returns, and their sparsest grazing-angle samples);
 * a plane sampled ten times more sparsely on one half (that half's neighbour distances ~3×
   the other's): 0.45 % of the sparse half (at a ratio of 4: 7 %);
 * 88–90 % of 2–20 % uniform outliers in the bounding box of 50k points on a unit sphere (the
