@@ -51,8 +51,8 @@ METHODS = ("lm", "adam", "lbfgs")
 #: final metrics (362k points) took 2.5 s instead of 3.5 s with 1e-9, and the RMS agreed to
 #: 7 digits for every tolerance from 1e-9 to 1e-5.
 _FOOT_TOLERANCE = 1e-7
-#: Warn when more than this fraction of the points are isolated (single range scans have
-#: 0.05–0.08 % of stray returns, which need no warning).
+#: Warn when more than this fraction of the points are isolated (each single range scan of the
+#: bunny has 2–28 isolated stray returns, at most 0.09 %, which need no warning).
 _SPARSE_WARNING = 0.01
 #: ``sample="auto"``: fit on at least ``_MIN_SAMPLE`` points and at least ``_POINTS_PER_FACE``
 #: per control face.  100k points sampled from the Stanford bunny mesh / fandisk, 5,000 faces,
