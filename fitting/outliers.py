@@ -22,23 +22,26 @@ flagged are points that would stretch the scale by more than a factor of about t
 :func:`sparse_points` finds the other kind: stray points scattered *among and around* the
 object, too close to be far and too many for the robust loss.  Such a point has no neighbours:
 its :data:`SPARSE_NEIGHBOURS`-th nearest neighbour lies more than :data:`SPARSE_RATIO` times
-the median of that distance away.  Clumps of stray points (a fragment of the room) are not
-isolated; they stay for the robust loss and the initial mesh's part selection.  Measured
-(fraction of the points flagged):
+the median of that distance away, and it does not lie on the surface through those neighbours
+(:data:`_FLAT`, :data:`_ON_PLANE`).  The second condition keeps regions that are merely sampled
+more thinly (a range scanner's far side, grazing angles): a plane sampled 25 / 100 times more
+thinly on one half lost 43 % / 94 % of that half to the distance test alone, and loses nothing
+with both.  Clumps of stray points (a fragment of the room) are not isolated; they stay for the
+robust loss and the initial mesh's part selection.  Measured (points flagged):
 
-* one point of the merged bunny scan (a stray return 7.9 cm from its nearest neighbour), and
-  none of the sphere-on-a-table scene, a noisy terrain and 30k samples of
-  Spot, fandisk, suzanne and the beetle; 2–28 points (0.005–0.09 %) of each of the ten
-  single range scans (stray returns, and their sparsest grazing-angle samples);
-* a plane sampled ten times more sparsely on one half (that half's neighbour distances ~3×
-  the other's): 0.45 % of the sparse half (at a ratio of 4: 7 %);
-* 88–90 % of 2–20 % uniform outliers in the bounding box of 50k points on a unit sphere (the
+* one point of the merged bunny scan (a stray return 7.9 cm from its nearest neighbour); 0–5
+  points of each of the ten single range scans; none of the sphere-on-a-table scene, a noisy
+  terrain, or the data ``loopdiff fit-points`` makes of the meshes in ``../shared/data``
+  (vertices and 30k face samples);
+* 88–89 % of 2–20 % uniform outliers in the bounding box of 50k points on a unit sphere (the
   rest lie near the sphere or near each other), and none of the sphere's points.
 
 Without it 10 % of such outliers wrecked the fit: a valence-3 control vertex with small faces,
 seen by few points, was pulled 2 units off the sphere by the outliers' Cauchy weights (whose
 influence falls off only as ``1/distance``), and with 20 % the outliers were meshed into the
-initial surface.  Sixteen neighbours caught fewer outliers (83–85 %) at the same ratio.
+initial surface.  Sixteen neighbours caught fewer outliers at the same ratio; looser surface
+conditions (2 % flatness, a quarter of the distance) let more of the strays near the sphere
+through, and that fit deviated 5.5e-3 RMS from the sphere instead of 8.6e-5.
 """
 
 from __future__ import annotations
@@ -71,6 +74,12 @@ SPARSE_RATIO = 5.0
 #: Points of the reference sample the neighbour distances are measured in (a random subset of
 #: larger clouds: the ratio is scale-free, and 3M queries against the full cloud took 14 s).
 _SPARSE_REFERENCE = 100_000
+#: A candidate's neighbours are a surface when their smallest PCA variance is at most this
+#: fraction of the total ...
+_FLAT = 0.01
+#: ... and the candidate lies on it when it is within this fraction of its neighbour distance
+#: of their plane.
+_ON_PLANE = 0.1
 #: Percentiles of each coordinate that bound the bulk of the data.
 _BULK_PERCENTILES = (2.0, 98.0)
 #: Cluster cell size, as a fraction of the bulk box's diagonal.
@@ -131,15 +140,40 @@ def sparse_points(points: np.ndarray, seed: int = 0) -> np.ndarray:
     ref = (
         np.sort(rng.choice(n, _SPARSE_REFERENCE, replace=False)) if n > _SPARSE_REFERENCE else None
     )
-    tree = cKDTree(pts if ref is None else pts[ref])
-    dist = tree.query(pts, k=k + 1, workers=-1)[0]
+    ref_pts = pts if ref is None else pts[ref]
+    dist, idx = cKDTree(ref_pts).query(pts, k=k + 1, workers=-1)
     # A point of the reference sample finds itself first (distance 0): skip that one.  So does
     # an exact duplicate, which is not isolated either way.
-    d = np.where(dist[:, 0] == 0.0, dist[:, k], dist[:, k - 1])
+    self_first = dist[:, 0] == 0.0
+    d = np.where(self_first, dist[:, k], dist[:, k - 1])
     scale = float(np.median(d))
     if not scale > 0:
         return np.zeros(n, dtype=bool)
-    return d > SPARSE_RATIO * scale
+    sparse = d > SPARSE_RATIO * scale
+    cand = np.flatnonzero(sparse)
+    if cand.size:
+        sparse[cand[_on_a_surface(pts[cand], ref_pts, idx[cand], self_first[cand], d[cand])]] = (
+            False
+        )
+    return sparse
+
+
+def _on_a_surface(
+    p: np.ndarray, ref: np.ndarray, idx: np.ndarray, self_first: np.ndarray, reach: np.ndarray
+) -> np.ndarray:
+    """``(C,)`` bool: candidates ``p`` ``(C, 3)`` that lie on the surface through their
+    neighbours (``ref[idx]``, the first column skipped where it is the point itself): those
+    neighbours are flat (smallest PCA variance below :data:`_FLAT` of the total) and the point
+    is within :data:`_ON_PLANE` of its distance ``reach`` to their plane.  A region sampled
+    much more thinly than the rest is such; a stray point in space is not."""
+    k = idx.shape[1] - 1
+    nb = ref[np.where(self_first[:, None], idx[:, 1:], idx[:, :k])]  # (C, k, 3)
+    centre = nb.mean(axis=1)
+    x = nb - centre[:, None]
+    lam, vec = np.linalg.eigh(np.einsum("cki,ckj->cij", x, x))
+    flat = lam[:, 0] <= _FLAT * lam.sum(axis=1)
+    off = np.abs(np.einsum("ci,ci->c", vec[:, :, 0], p - centre))
+    return flat & (off <= _ON_PLANE * reach)
 
 
 def describe_sparse(sparse: np.ndarray) -> str:

@@ -52,7 +52,7 @@ METHODS = ("lm", "adam", "lbfgs")
 #: 7 digits for every tolerance from 1e-9 to 1e-5.
 _FOOT_TOLERANCE = 1e-7
 #: Warn when more than this fraction of the points are isolated (each single range scan of the
-#: bunny has 2–28 isolated stray returns, at most 0.09 %, which need no warning).
+#: bunny has 0–5 isolated stray returns, at most 0.02 %, which need no warning).
 _SPARSE_WARNING = 0.01
 #: ``sample="auto"``: fit on at least ``_MIN_SAMPLE`` points and at least ``_POINTS_PER_FACE``
 #: per control face.  100k points sampled from the Stanford bunny mesh / fandisk, 5,000 faces,

@@ -133,13 +133,19 @@ def test_clean_and_unevenly_sampled_surfaces_have_no_isolated_points():
     mesh = trimesh.creation.torus(1.0, 0.2)
     torus = np.asarray(trimesh.sample.sample_surface(mesh, 20_000, seed=0)[0])
     assert not sparse_points(torus).any()
-    # A plane sampled 10x more densely on one half (spacings ~3x apart): the sparse half is
-    # not thinned (only the tail of its neighbour distances, 0.45 % of it, passes 5x).
+    # A plane sampled 10 and 100 times more thinly on one half (spacings ~3x and ~10x the
+    # dense half's, past the distance test): the sparse half lies on its neighbours' plane and
+    # is kept.  The distance test alone flagged 94 % of the 100x half.
     rng = np.random.default_rng(3)
     dense = np.c_[rng.uniform(-1, 0, 20_000), rng.uniform(-1, 1, 20_000), np.zeros(20_000)]
-    thin = np.c_[rng.uniform(0, 1, 2_000), rng.uniform(-1, 1, 2_000), np.zeros(2_000)]
-    uneven = sparse_points(np.vstack([dense, thin]))
-    assert not uneven[:20_000].any() and uneven[20_000:].mean() < 0.01
+    for n in (2_000, 200):
+        thin = np.c_[rng.uniform(0, 1, n), rng.uniform(-1, 1, n), rng.normal(0, 1e-3, n)]
+        assert not sparse_points(np.vstack([dense, thin])).any()
+    # ... and so does a sphere sampled thinly on one side (curved, noisy neighbourhoods).
+    sphere = _sphere(40_000, seed=8)
+    thin_side = sphere[(sphere[:, 2] < 0) | (rng.random(len(sphere)) < 0.04)]
+    thin_side = thin_side * (1.0 + rng.normal(0, 1e-3, (len(thin_side), 1)))
+    assert not sparse_points(thin_side).any()
     # A small separate clump (a fragment of the room behind the object) is not isolated.
     clump = rng.normal(scale=0.02, size=(40, 3)) + np.array([0.0, 0.0, 2.0])
     assert not sparse_points(np.vstack([torus, clump]))[-40:].any()
@@ -170,5 +176,5 @@ def test_fit_points_is_not_wrecked_by_ten_percent_uniform_outliers():
     grid = res.surface.tessellation(2)
     face, uv = torch.from_numpy(grid.face), torch.from_numpy(grid.uv)
     radius = np.linalg.norm(res.surface(torch.from_numpy(res.vertices), face, uv).numpy(), axis=1)
-    assert np.sqrt(np.mean((radius - 1.0) ** 2)) < 2e-3  # 8.0e-4 measured
-    assert np.abs(radius - 1.0).max() < 0.1  # 0.031: a bump where a few strays are left
+    assert np.sqrt(np.mean((radius - 1.0) ** 2)) < 2e-3  # 8.6e-5 measured
+    assert np.abs(radius - 1.0).max() < 0.1  # 1e-3
