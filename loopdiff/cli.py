@@ -628,7 +628,6 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
     # Imported by name so that mypy (configured for loopdiff only) does not follow into the
     # fitting package, which is type-checked on its own.
     fitting = importlib.import_module("fitting")
-    objective = importlib.import_module("fitting.objective")
 
     if not args.scans and args.conf is None:
         raise InputError("fit-points", "give point files (SCAN...) or --conf FILE")
@@ -688,7 +687,7 @@ def cmd_fit_points(args: argparse.Namespace, out: _Output) -> int:
             adaptive_damping=not args.fixed_damping,
             creases=creases,
             surface=args.surface,
-            weights=objective.FitWeights(robust=None if args.robust == "none" else args.robust),
+            weights=fitting.FitWeights(robust=None if args.robust == "none" else args.robust),
         )
     except ValueError as exc:
         raise InputError(source, str(exc)) from exc

@@ -172,7 +172,7 @@ def test_fit_points_is_not_wrecked_by_ten_percent_uniform_outliers():
     with pytest.warns(RuntimeWarning, match=r"points \(\d+\.\d %\) are isolated"):
         res = fitting.fit_points(pts, faces=2000, iterations=3, progress=False)
     assert res.metrics["sparse_points"] > 0.85 * _isolated(pts[50_000:]).sum()
-    assert res.metrics["fit_points"] == 30_000  # drawn from the points that are not isolated
+    assert res.metrics["fit_points"] == 30_000  # the default subset: enough points are left
     grid = res.surface.tessellation(2)
     face, uv = torch.from_numpy(grid.face), torch.from_numpy(grid.uv)
     radius = np.linalg.norm(res.surface(torch.from_numpy(res.vertices), face, uv).numpy(), axis=1)
