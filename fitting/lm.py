@@ -1,15 +1,16 @@
 """Second-order inner solve with optimistix: Levenberg–Marquardt / Gauss–Newton in JAX.
 
 For fixed foot points the objective is a sum of squares of residuals linear in the control
-vertices (:mod:`fitting.objective`).  The residual is written in JAX from the padded sparse rows
-(gathers and a scatter-add when transposed), so JAX can linearize *and transpose* it; a torch
+vertices (:mod:`fitting.objective`).  The residual is written in JAX from the sparse rows, in
+dense blocks of rows that share a patch (:mod:`fitting.blocks`: a gather, dense products, and a
+scatter-add when transposed), so JAX can linearize *and transpose* it; a torch
 function behind ``jax.pure_callback`` could not be transposed (DESIGN.md §5).  The linear
 solves are matrix-free: LSMR on the Jacobian (``lx.LSMR``), never a dense Jacobian (the dense
 QR default took 46 s on a 6000×900 toy problem here, a Krylov solve 0.05 s), preconditioned by
 a change of variables that whitens every vertex's 3×3 block of ``JᵀJ`` (:func:`_block_jacobi`).
 
-Shapes are padded to multiples of four so that repeated outer iterations hit JAX's compilation
-cache instead of recompiling.
+Block counts are padded, and kept from one solve to the next where the rows fit
+(:func:`pack_terms`), so that repeated outer iterations reuse the compiled solve.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from .blocks import block_rows, take_rows
+from .ell import BUCKET_WIDTHS
 from .objective import LinearTerms
 
 __all__ = [
@@ -33,14 +36,21 @@ __all__ = [
 ]
 
 
+#: A group's layout in a compiled solve: rows per block and ``(width, blocks)`` per bucket.
+Layout = tuple[int, tuple[tuple[int, int], ...]]
+
+
 @dataclass
 class LMResult:
-    """Outcome of one inner solve: new vertices, optimistix status and step count."""
+    """Outcome of one inner solve: new vertices, optimistix status and step count, and the
+    padded block counts of the solve's layout (:func:`pack_terms`; pass them to the next
+    solve as ``blocks``)."""
 
     vertices: np.ndarray
     result: str
     steps: int
     loss: float
+    blocks: tuple[Layout, ...] = ()
 
 
 #: Environment variable naming the directory of JAX's persistent compilation cache; empty or
@@ -99,62 +109,99 @@ def _residual(x: Any, args: Any) -> Any:
     """Stacked weighted residuals (module level, so JAX's compilation cache is reused).
 
     ``packed`` (:func:`pack_terms`) groups terms that share their rows of ``A`` (the tangent and
-    point terms at the same foot points): ``A X`` is gathered once per group, and once
-    transposed (scatter-added).
+    point terms at the same foot points), each group's rows stacked in blocks of one support
+    (:mod:`fitting.blocks`), bucketed by width: ``A X`` is one gather of every block's control
+    points and a dense product per block, once per group; transposed, the products'
+    transposes and one scatter-add of the blocks' control points.
     """
     import jax.numpy as jnp
 
     packed, diag = args
     out = []
     for g in packed:
-        ax = jnp.einsum("rk,rkc->rc", g["value"], x[g["index"]])
+        ax = jnp.concatenate(
+            [
+                jnp.einsum("bpk,bkc->bpc", v, x[s])
+                for s, v in zip(g["support"], g["value"], strict=True)
+            ]
+        )
         for t in g["parts"]:
             diff = (ax - t["target"]) / diag
             if "normal" in t:
-                diff = jnp.sum(diff * t["normal"], axis=1, keepdims=True)
-            out.append((t["sqrt_w"][:, None] * diff).reshape(-1))
+                diff = jnp.sum(diff * t["normal"], axis=2, keepdims=True)
+            out.append((t["sqrt_w"][:, :, None] * diff).reshape(-1))
     return jnp.concatenate(out)
 
 
-def pack_terms(terms: LinearTerms) -> list[dict[str, Any]]:
-    """The terms as JAX arrays for :func:`_residual`: per group of terms sharing rows
-    (:meth:`LinearTerms.groups`) the rows' ``index`` and ``value`` and per term its
-    ``target``, ``sqrt_w`` and ``normal``, rows padded with zero weight to a multiple of 1,024
-    so that repeated outer iterations hit JAX's compilation cache.
+def pack_terms(
+    terms: LinearTerms, layout: tuple[Layout, ...] = ()
+) -> tuple[list[dict[str, Any]], tuple[Layout, ...]]:
+    """The terms as JAX arrays for :func:`_residual`, and their layout.
 
-    A single padded width per group, although rows have 12 to ~24 nonzeros: the torch
-    objective buckets rows by width (:mod:`fitting.ell`), but here the compiled solve with
-    four buckets took 1–1.5 s longer to compile (3.2–4.2 s instead of 2.4–2.8 s) for
-    0.1–0.15 s less per solve (bunny scan, 2,000 faces): a loss for fits of ~10 iterations.
+    Per group of terms sharing rows (:meth:`LinearTerms.groups`): the rows stacked in blocks of
+    one support (:func:`fitting.blocks.block_rows`), the blocks bucketed by their nonzero
+    width (:data:`fitting.ell.BUCKET_WIDTHS` and the rows' own: a regular patch has 12 control
+    points, rows are as wide as the widest patch), per bucket ``support (B, w)`` and
+    ``value (B, P, w)``, and per term its ``target``, ``sqrt_w`` and ``normal`` in block
+    order.  On the bunny scan at 2,000 faces (rows 28 wide) the buckets hold ~60 % fewer
+    values than one width; in a fit there the optimistix solve took 0.18 s per outer
+    iteration (0.46 s with the rows' own padded layout, one gather and scatter per row).
+
+    Compiled solves are specialized to these shapes, and a new shape costs a compilation
+    (1–2 s), so the previous solve's ``layout`` (:attr:`LMResult.blocks`) is kept where the
+    rows fit, with zero blocks appended (zero weight).  Otherwise ``P`` is the one of
+    :data:`_ROWS_PER_BLOCK` with the least padded work and each bucket gets 1/16 more blocks
+    than it needs (:func:`_headroom`): foot points move between faces from one
+    outer iteration to the next, and the blocks needed with them (bunny scan, 2,000 faces: by
+    up to ~2 %).
     """
+    import jax.numpy as jnp
+
     packed: list[dict[str, Any]] = []
-    for group in terms.groups():
-        rows = -(-len(group[0]["index"]) // 1024) * 1024
+    used: list[Layout] = []
+    for k, group in enumerate(terms.groups()):
+        index, value = group[0]["index"], group[0]["value"]
+        widths = (*(w for w in BUCKET_WIDTHS if w < index.shape[1]), index.shape[1])
+        if k < len(layout) and tuple(w for w, _ in layout[k][1]) == widths:
+            p, counts = layout[k][0], dict(layout[k][1])
+            rows = block_rows(index, value, p)
+        else:
+            rows = block_rows(index, value, _ROWS_PER_BLOCK)
+            p, counts = rows.value.shape[1], {}
+        buckets = []
+        for w, b in zip(widths, rows.split(widths), strict=True):
+            total = counts.get(w, -1)
+            buckets.append(b.padded(total if total >= b.num_blocks else _headroom(b.num_blocks)))
+        used.append((p, tuple((w, b.num_blocks) for w, b in zip(widths, buckets, strict=True))))
+        order = np.concatenate([b.row for b in buckets])  # (B, P), -1 in padded rows
         parts = []
         for t in group:
             part = {
-                "target": _pad_rows(t["target"], rows),
-                "sqrt_w": _pad_rows(np.sqrt(t["weight"]), rows),
+                "target": jnp.asarray(take_rows(order, t["target"])),
+                "sqrt_w": jnp.asarray(take_rows(order, np.sqrt(t["weight"]))),
             }
             if "normal" in t:
-                part["normal"] = _pad_rows(t["normal"], rows)
+                part["normal"] = jnp.asarray(take_rows(order, t["normal"]))
             parts.append(part)
         packed.append(
             {
-                "index": _pad_rows(group[0]["index"], rows),
-                "value": _pad_rows(group[0]["value"], rows),
+                "support": [jnp.asarray(b.support) for b in buckets],
+                "value": [jnp.asarray(b.value) for b in buckets],
                 "parts": parts,
             }
         )
-    return packed
+    return packed, tuple(used)
 
 
-def _pad_rows(val: np.ndarray, rows: int) -> Any:
-    """``val`` padded with zero rows to ``rows``, as a JAX array (padded rows have zero weight,
-    so they contribute nothing)."""
-    import jax.numpy as jnp
+#: Rows per block to choose from (:func:`pack_terms`): the foot points of a 2,000-face fit of
+#: the bunny scan number ~15 per control face, the thin-plate rows exactly 12.
+_ROWS_PER_BLOCK = (8, 12, 16)
 
-    return jnp.asarray(np.pad(val, [(0, rows - len(val))] + [(0, 0)] * (val.ndim - 1)))
+
+def _headroom(needed: int) -> int:
+    """A padded block count: 1/16 more than ``needed`` (at least 32 more: a bucket of a few
+    dozen blocks varies by more than 1/16), rounded up to a multiple of 64."""
+    return -(-(needed + max(needed // 16, 32)) // 64) * 64
 
 
 def solve_lm(
@@ -167,6 +214,7 @@ def solve_lm(
     max_steps: int = 2,
     lsmr_steps: int = 400,
     lsmr_tol: float = 1e-6,
+    blocks: tuple[Layout, ...] = (),
 ) -> LMResult:
     """Minimise ``Σ_t Σ_rows w (A X − b)²`` over ``X`` with optimistix.
 
@@ -193,10 +241,12 @@ def solve_lm(
         max_steps: nonlinear steps for ``"lm"`` (``"gn"`` takes the one exact step).
         lsmr_steps: LSMR iterations per linear solve at most.
         lsmr_tol: LSMR relative tolerance (the outer iterations correct what is left).
+        blocks: the previous solve's layout (:attr:`LMResult.blocks`), kept where the rows fit
+            so that the compiled solve is reused (:func:`pack_terms`).
     """
     _, jnp, lx, optx = _jax()
     diag = terms.diag
-    packed = pack_terms(terms)
+    packed, layout = pack_terms(terms, blocks)
     root, inverse_root = _block_jacobi(terms, len(vertices))
     linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
     if method == "lm":
@@ -216,7 +266,11 @@ def solve_lm(
 
     loss = float(terms.torch_loss(torch.from_numpy(x)))
     return LMResult(
-        vertices=x, result=str(sol.result), steps=int(sol.stats["num_steps"]), loss=loss
+        vertices=x,
+        result=str(sol.result),
+        steps=int(sol.stats["num_steps"]),
+        loss=loss,
+        blocks=layout,
     )
 
 

@@ -47,10 +47,12 @@ __all__ = ["FitResult", "fit_points"]
 
 METHODS = ("lm", "adam", "lbfgs")
 #: Foot-point stopping step (parameter units).  Distances are stationary at the foot point, so
-#: a parameter error of 1e-7 changes them by ~1e-14 of a face's size; on the bunny scan the
-#: final metrics (362k points) took 2.5 s instead of 3.5 s with 1e-9, and the RMS agreed to
-#: 7 digits for every tolerance from 1e-9 to 1e-5.
-_FOOT_TOLERANCE = 1e-7
+#: a parameter error of 1e-5 changes them by ~1e-10 of a face's size.  Bunny scan, 2,000-face
+#: fit, all 362k points: 3.7 s with 1e-5, 4.1 s with 1e-7, 4.9 s with 1e-9, the RMS the same
+#: to 8 digits; warm starts of the 30k fit subset took 0.46 s instead of 0.55 s with 1e-7
+#: (fewer rounds), and a Gauss–Newton fit's every-10th-point RMS per iteration was the same to
+#: 3–4 digits.
+_FOOT_TOLERANCE = 1e-5
 #: Warn when more than this fraction of the points are isolated (each single range scan of the
 #: bunny has 0–5 isolated stray returns, at most 0.02 %, which need no warning).
 _SPARSE_WARNING = 0.01
@@ -310,6 +312,7 @@ def fit_points(
     foot: FootPoints | None = None
     best = (np.inf, x.detach().numpy().copy())
     loss = float("nan")
+    layout: tuple = ()  # of the compiled solve, kept between solves (fitting.lm.pack_terms)
     bar = _progress(max(limit - start_iter, 0), progress)
     it = start_iter
     try:
@@ -374,8 +377,8 @@ def fit_points(
                 width=width,
             )
             if method == "lm":
-                sol = solve_lm(terms, x.detach().numpy(), method=solver)
-                x = torch.from_numpy(sol.vertices)
+                sol = solve_lm(terms, x.detach().numpy(), method=solver, blocks=layout)
+                x, layout = torch.from_numpy(sol.vertices), sol.blocks
                 loss = sol.loss
             else:
                 x, loss = _torch_steps(optimizer, x, terms, steps)

@@ -72,7 +72,7 @@ def test_jax_residual_is_the_torch_objective(scene):
     # function, and the same gradient (JAX's transpose of the residual's linearization).
     terms, x = scene
     jax, jnp, _, _ = _jax()
-    packed = pack_terms(terms)  # rows padded with zero weight: the same sum of squares
+    packed, _ = pack_terms(terms)  # rows padded with zero weight: the same sum of squares
     assert len(packed) == 4  # tangent and point terms share their rows
 
     def loss(y):
