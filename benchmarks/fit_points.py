@@ -10,9 +10,13 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    ``shared/data/README.md``), relative to the 0.2502 m diagonal of ``stanford-bunny.obj``.
 2. **Methods**: the same initial mesh (built once, outside the timings) fitted with ``lm``
    (optimistix Gauss–Newton), ``adam`` and ``lbfgs``; RMS against wall time per control mesh,
-   and the time each reaches Adam's final RMS — the ratio is the issue's "≥ 5× sooner".  A
-   second Adam / Gauss–Newton pair, Adam first, shows how much the ratio moves with this VM's
-   speed, which drifts by up to ~30 % between runs.
+   and the time each reaches Adam's final RMS — the ratio is the issue's "≥ 5× sooner".  Each
+   control mesh is measured twice: on the protocol's points (every 10th of the scan, measured
+   after the fit, outside the timing) and on the fit subset (the fit's own history).  The fit
+   subset's RMS keeps falling after the surface stopped getting closer to the scan (the surface
+   bends towards the subset's points), so the protocol's points are the measure of the ratio.
+   A second Adam / Gauss–Newton pair, Adam first, shows how much the ratio moves with this
+   VM's speed, which drifts by up to ~30 % between runs.
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
    counts, scored on the same points (exact point-to-triangle distances).  Each decimation is
@@ -127,10 +131,19 @@ def case_protocol(spec: dict) -> dict:
 
 
 def case_method(spec: dict) -> dict:
+    """One method from the shared initial mesh.  Every control mesh it produces is kept (a
+    copy of its vertices, from ``fit_points``' callback: microseconds, inside the timing) and
+    measured after the fit, outside the timing, on the protocol's points (every 10th of the
+    scan), so that the curve says how well each mesh fits the scan, not only the fit subset
+    that the history's RMS is taken on."""
+    import torch
+
     import fitting
+    from fitting.projection import foot_points
 
     pts, diag, _ = _scan(spec["quick"])
     init = np.load(spec["init"])
+    meshes: list[np.ndarray] = []
     t0 = time.perf_counter()
     res = fitting.fit_points(
         pts,
@@ -139,10 +152,16 @@ def case_method(spec: dict) -> dict:
         iterations=spec["iterations"],
         tolerance=spec["tolerance"],
         time_limit=spec["time_limit"],
+        callback=lambda entry, vertices: meshes.append(vertices),
     )
     wall = time.perf_counter() - t0
     assert res.distances is not None
     curve = _curve(res, diag)
+    protocol = torch.from_numpy(pts[::10])
+    foot = None
+    for entry, vertices in zip(curve, meshes, strict=True):
+        foot = foot_points(res.surface, torch.from_numpy(vertices), protocol, previous=foot)
+        entry["rms_every_10th"] = float(np.sqrt(np.mean(foot.distance.numpy() ** 2)) / diag)
     return {
         "method": spec["method"],
         "wall_seconds": wall,
@@ -250,30 +269,59 @@ def _run_case(kind: str, spec: dict) -> object:
     return run_case(__file__, "--child", {"kind": kind, **spec}, f"{kind} {spec}")
 
 
-def _time_to(curve: list[dict], target: float) -> float | None:
-    """First time a method's control mesh had RMS at or below ``target``."""
-    return next((c["seconds"] for c in curve if c["rms"] <= target * (1 + 1e-9)), None)
+def _time_to(curve: list[dict], target: float, key: str = "rms") -> float | None:
+    """First time a method's control mesh had ``key`` (``"rms"``: on the fit subset,
+    ``"rms_every_10th"``: on the protocol's points) at or below ``target``."""
+    return next((c["seconds"] for c in curve if c[key] <= target * (1 + 1e-9)), None)
 
 
-def _plot(methods: dict[str, dict], path: Path, adam_final: float) -> None:
+#: The two measures of a curve: on the protocol's points (every 10th of the scan) and on the
+#: subset the fit works on (the history's RMS).
+_MEASURES = {
+    "rms_every_10th": "every 10th point of the scan (the protocol)",
+    "rms": "the fit subset (30,000 points)",
+}
+
+
+def _plot(methods: dict[str, dict], path: Path, targets: dict[str, float]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for name, r in methods.items():
-        c = r["curve"]
-        ax.semilogy([p["seconds"] for p in c], [p["rms"] for p in c], "o-", ms=3, label=name)
-    ax.axhline(adam_final, color="grey", ls=":", label="Adam's final RMS")
-    ax.set_xlabel("wall time (s, after the initial mesh)")
-    ax.set_ylabel("RMS distance / bbox diagonal (fit subset)")
-    ax.set_title("fit_points: time to accuracy, bunny scan, 2,000 faces")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, (key, label) in zip(axes, _MEASURES.items(), strict=True):
+        for name, r in methods.items():
+            c = r["curve"]
+            ax.semilogy([p["seconds"] for p in c], [p[key] for p in c], "o-", ms=3, label=name)
+        ax.axhline(targets[key], color="grey", ls=":", label="Adam's final RMS")
+        ax.set_xlabel("wall time (s, after the initial mesh)")
+        ax.set_ylabel("RMS distance / bbox diagonal")
+        ax.set_title(f"on {label}", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.suptitle("fit_points: time to accuracy, bunny scan, 2,000 faces")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _speedups(methods: dict[str, dict], adam: dict) -> dict:
+    """Per measure: Adam's final RMS (of the mesh Adam returns, on the protocol's points; of
+    its last mesh, on the fit subset) and when each method first reached it."""
+    out = {}
+    for key in _MEASURES:
+        target = adam["rms_every_10th"] if key == "rms_every_10th" else adam["curve"][-1]["rms"]
+        t_adam = _time_to(adam["curve"], target, key)
+        per = {}
+        for m, r in methods.items():
+            t = _time_to(r["curve"], target, key)
+            per[m] = {
+                "seconds_to_adam_final": t,
+                "speedup_vs_adam": (t_adam / t) if t and t_adam else None,
+            }
+        out[key] = {"target_rms": target, **per}
+    return out
 
 
 def main() -> None:
@@ -344,35 +392,32 @@ def main() -> None:
         # This VM's speed drifts by up to ~30 % within minutes, and these runs are sequential:
         # a second Adam/Gauss-Newton pair, in the other order, shows how much the ratio moves.
         pair = {m: run_method(m) for m in ("adam", "lm")}
-    adam_final = methods["adam"]["curve"][-1]["rms"]
-    t_adam = _time_to(methods["adam"]["curve"], adam_final)
-    ratios = {}
-    for m, r in methods.items():
-        t = _time_to(r["curve"], adam_final)
-        ratios[m] = {"seconds_to_adam_final": t, "speedup_vs_adam": (t_adam / t) if t else None}
-    print(f"\ntime to Adam's final RMS ({adam_final:.3e} on the fit subset):")
-    for m, q in ratios.items():
-        t, s = q["seconds_to_adam_final"], q["speedup_vs_adam"]
-        print(f"  {m:6s}: " + (f"{t:7.1f} s  ({s:5.1f}x Adam)" if t else "never"))
+    ratios = _speedups(methods, methods["adam"])
+    for key, label in _MEASURES.items():
+        q = ratios[key]
+        print(f"\ntime to Adam's final RMS ({q['target_rms']:.3e}) on {label}:")
+        for m in methods:
+            t, sp = q[m]["seconds_to_adam_final"], q[m]["speedup_vs_adam"]
+            print(f"  {m:6s}: " + (f"{t:7.1f} s  ({sp:5.1f}x Adam)" if t and sp else "never"))
     report["methods"] = methods
-    report["time_to_adam_final"] = {"target_rms": adam_final, **ratios}
-    target2 = pair["adam"]["curve"][-1]["rms"]
-    t2 = {m: _time_to(pair[m]["curve"], target2) for m in pair}
-    speedups = [ratios["lm"]["speedup_vs_adam"]]
-    speedups.append(t2["adam"] / t2["lm"] if t2["lm"] else None)
-    print(
-        f"second pair (adam first): Adam's final {target2:.3e} at {t2['adam']:.1f} s, "
-        + (f"lm at {t2['lm']:.1f} s ({speedups[1]:.1f}x)" if t2["lm"] else "lm never")
-    )
+    report["time_to_adam_final"] = ratios
+    repeat = _speedups(pair, pair["adam"])
     report["time_to_adam_final_repeat"] = {
-        "target_rms": target2,
-        "seconds_to_adam_final": t2,
-        "speedups_lm_vs_adam": speedups,
+        **repeat,
         "curves": {m: pair[m]["curve"] for m in pair},
     }
+    for key, label in _MEASURES.items():
+        q = repeat[key]
+        sp = q["lm"]["speedup_vs_adam"]
+        print(
+            f"second pair (adam first), on {label}: Adam's final {q['target_rms']:.3e} at "
+            f"{q['adam']['seconds_to_adam_final']:.1f} s, "
+            + (f"lm at {q['lm']['seconds_to_adam_final']:.1f} s ({sp:.1f}x)" if sp else "lm never")
+        )
     # --quick writes its own picture, as it writes its own JSON: not over the full run's.
     suffix = "_quick" if quick else ""
-    _plot(methods, RESULTS / f"fit_points_time_to_accuracy{suffix}.png", adam_final)
+    targets = {key: ratios[key]["target_rms"] for key in _MEASURES}
+    _plot(methods, RESULTS / f"fit_points_time_to_accuracy{suffix}.png", targets)
 
     # 3. against quadric decimation of the reference reconstruction
     dec = _run_case("decimation", {"quick": quick, "counts": [1000, 2000, 5000]})
