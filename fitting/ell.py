@@ -6,8 +6,8 @@ padded (ELL) layout of the widest row spends most of its gathers on zeros.  On t
 with 2,000 control faces the 30,000 foot-point rows have 14 nonzeros on average in a width of
 28.  Bucketed by width 12 / 16 / 20 / full, the torch objective's forward + backward took 23 ms
 instead of 50 ms (2 threads, this project's 2-core machine; with the tangent and point terms
-sharing one gather).  The JAX residual of :mod:`fitting.lm` keeps one width: see
-:func:`fitting.lm.pack_terms`.
+sharing one gather).  The JAX residual of :mod:`fitting.lm` stacks rows of one patch into
+dense blocks instead (:mod:`fitting.blocks`), bucketed by the same widths.
 
 The bucket order permutes the rows; a least-squares objective does not care, as long as every
 per-row array (targets, normals, weights) is permuted with it (:meth:`EllBuckets.take`).
