@@ -143,9 +143,9 @@ def pack_terms(
     width (:data:`fitting.ell.BUCKET_WIDTHS` and the rows' own: a regular patch has 12 control
     points, rows are as wide as the widest patch), per bucket ``support (B, w)`` and
     ``value (B, P, w)``, and per term its ``target``, ``sqrt_w`` and ``normal`` in block
-    order.  On the bunny scan at 2,000 faces (rows 28 wide) the buckets hold ~60 % fewer
-    values than one width; in a fit there the optimistix solve took 0.18 s per outer
-    iteration (0.46 s with the rows' own padded layout, one gather and scatter per row).
+    order.  On the bunny scan at 2,000 faces (rows 28 wide) the foot points' buckets held 0.59M
+    values, blocks of one width 1.38M; in a fit there the optimistix solve took 0.18 s per
+    outer iteration (0.46 s with the rows' own padded layout, one gather and scatter per row).
 
     Compiled solves are specialized to these shapes, and a new shape costs a compilation
     (1–2 s), so the previous solve's ``layout`` (:attr:`LMResult.blocks`) is kept where the

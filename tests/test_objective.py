@@ -89,6 +89,30 @@ def test_jax_residual_is_the_torch_objective(scene):
     )
 
 
+def test_jax_residual_keeps_a_given_layout_and_grows_one_too_small(scene):
+    # Gauss-Newton passes each solve's layout to the next, so that the compiled solve is
+    # reused: a layout with room is kept as it is (zero blocks appended), one too small grows.
+    terms, x = scene
+    _, jnp, _, _ = _jax()
+    y = jnp.asarray(x.numpy())
+    expected = float(terms.torch_loss(x.detach()))
+
+    def loss(packed):
+        r = _residual(y, (packed, terms.diag))
+        return float(jnp.sum(r * r))
+
+    _, layout = pack_terms(terms)
+    assert pack_terms(terms, layout)[1] == layout
+    roomy = tuple((p, tuple((w, b + 64) for w, b in buckets)) for p, buckets in layout)
+    packed, kept = pack_terms(terms, roomy)
+    assert kept == roomy
+    assert loss(packed) == pytest.approx(expected, rel=1e-12)
+    tight = tuple((p, tuple((w, 0) for w, _ in buckets)) for p, buckets in layout)
+    packed, grown = pack_terms(terms, tight)
+    assert grown == layout  # the same headroom over what the rows need
+    assert loss(packed) == pytest.approx(expected, rel=1e-12)
+
+
 def test_robust_weights_cauchy_huber_and_floor():
     d = np.array([0.0, 1.0, 2.0, 3.0, 100.0])  # median 2
     cauchy = robust_weights(d, "cauchy", 1.5)  # c = 3
