@@ -89,6 +89,29 @@ def test_jax_residual_is_the_torch_objective(scene):
     )
 
 
+def test_jax_residual_transpose_is_that_of_its_jacobian(scene):
+    # The linear solves use the residual's linearization and its transpose, which is written
+    # by hand (fitting.lm._patch_rows): against the dense Jacobian from forward mode alone,
+    # one column per unit vector.
+    terms, x = scene
+    jax, jnp, _, _ = _jax()
+    packed, _ = pack_terms(terms)
+    y = jnp.asarray(x.numpy())
+
+    def residual(z):
+        return _residual(z, (packed, terms.diag))
+
+    r, linear = jax.linearize(residual, y)
+    eye = np.eye(y.size)
+    jacobian = np.stack([np.asarray(linear(jnp.asarray(e.reshape(y.shape)))) for e in eye], 1)
+    cotangent = np.random.default_rng(3).standard_normal(len(r))
+    (transposed,) = jax.linear_transpose(linear, y)(jnp.asarray(cotangent))
+    np.testing.assert_allclose(
+        np.asarray(transposed).ravel(), jacobian.T @ cotangent, rtol=1e-10, atol=1e-12
+    )
+    assert np.abs(jacobian).max() > 0
+
+
 def test_jax_residual_keeps_a_given_layout_and_grows_one_too_small(scene):
     # Gauss-Newton passes each solve's layout to the next, so that the compiled solve is
     # reused: a layout with room is kept as it is (zero blocks appended), one too small grows.
