@@ -289,16 +289,30 @@ def tile_table_weights(
     ``tiles[key // per_sub, key % per_sub]`` is the ``(25, D, K)`` table of each point's
     (sub-tile, tile); ``mono`` its ``(P, 25)`` monomials.  Returns lists ``(points, weights
     (n, len(rows), K), first-derivative pairs (n, 2, K) if want_pair)``, one entry per table.
+
+    The points are sorted by table once and each table takes a contiguous slice: a search of
+    every point per table (``key == k``) made this loop a third of a 30k-point evaluation.
     """
+    sel_all = torch.nonzero(mask).squeeze(1)
+    if sel_all.numel() == 0:
+        return [], [], []
+    keys, order = torch.sort(key[sel_all], stable=True)
+    sel_all = sel_all[order]
+    mono_sorted = mono.index_select(0, sel_all)
+    table_keys, counts = torch.unique_consecutive(keys, return_counts=True)
+    table_keys = table_keys.to(tiles.device)
+    tables = tiles[table_keys // per_sub, table_keys % per_sub][:, :, rows]  # (G, 25, R, K)
+    tables = tables.reshape(len(counts), 25, -1)
+    pair = [rows.index(1), rows.index(2)] if want_pair else []
     sels, parts, sparts = [], [], []
-    for kk in torch.unique(key[mask]).tolist():
-        sel = torch.nonzero(key == kk).squeeze(1)
-        table = tiles[kk // per_sub, kk % per_sub][:, rows].reshape(25, -1)
-        wk = (mono[sel] @ table).view(sel.numel(), len(rows), size)
-        sels.append(sel)
+    start = 0
+    for j, n in enumerate(counts.tolist()):
+        wk = (mono_sorted[start : start + n] @ tables[j]).view(n, len(rows), size)
+        sels.append(sel_all[start : start + n])
         parts.append(wk)
         if want_pair:
-            sparts.append(wk[:, [rows.index(1), rows.index(2)]])
+            sparts.append(wk[:, pair])
+        start += n
     return sels, parts, sparts
 
 
