@@ -160,7 +160,7 @@ def foot_points(
             state = state.keep_closer(n, chosen, rival_sq < main_sq)
             pts = pts[:n]
         face, uv, converged = state.face, state.uv, state.converged
-        position, normal = _evaluate_chunked(surf, x, face, uv, chunk, ("position", "normal"))
+        position, normal = state.residual + pts, _tangent_normals(surf, x, state, chunk)
         return FootPoints(
             face=face,
             uv=uv,
@@ -193,6 +193,25 @@ def _refine(
         newton = it >= _NEWTON_AFTER or active.numel() <= _NEWTON_FRACTION * len(state.face)
         for start in range(0, active.numel(), chunk):
             state.step(surf, x, pts, active[start : start + chunk], tolerance, newton)
+
+
+def _tangent_normals(surf: LoopSurface, x: torch.Tensor, state: _State, chunk: int) -> torch.Tensor:
+    """``(N, 3)`` unit normals ``du × dv / |du × dv|`` at the state's points, from the first
+    derivatives it holds (the state's residual is the position, relative to the data point, of
+    the same evaluation): a 30k-point evaluation less per call.  Where the cross product
+    vanishes (a point at an extraordinary vertex, whose parametric derivatives degenerate)
+    the normal is evaluated (:meth:`loopdiff.LoopSurface.evaluate` takes it from scaled
+    derivatives there)."""
+    cross = torch.linalg.cross(state.du, state.dv, dim=1)
+    size = cross.norm(dim=1)
+    scale = state.du.norm(dim=1) * state.dv.norm(dim=1)
+    normal = cross / torch.clamp(size, min=torch.finfo(x.dtype).tiny)[:, None]
+    degenerate = torch.nonzero(~(size > 1e-9 * scale)).squeeze(1)
+    if degenerate.numel():
+        (normal[degenerate],) = _evaluate_chunked(
+            surf, x, state.face[degenerate], state.uv[degenerate], chunk, ("normal",)
+        )
+    return normal
 
 
 #: Nearest seeds searched for a rival start on another part of the surface.
