@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import cache, partial
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +48,7 @@ class LMResult:
     solve as ``blocks``)."""
 
     vertices: np.ndarray
-    result: str
+    result: str  # "successful", "max_steps_reached" (a Gauss–Newton solve's one step) or "failed"
     steps: int
     loss: float
     blocks: tuple[Layout, ...] = ()
@@ -136,8 +137,6 @@ def _patch_rows(group: dict[str, Any], x: Any) -> Any:
     transpose here uses ``value_t (B, w, P)``, stored once per solve: on the bunny scan at 2,000
     faces one transposed product of the widest bucket took 0.5 ms instead of 2.1 ms.
     """
-    from functools import partial
-
     from jax.custom_derivatives import linear_call
 
     residual = (group["support"], group["value"], group["value_t"])
@@ -186,9 +185,9 @@ def pack_terms(
     (1–2 s), so the previous solve's ``layout`` (:attr:`LMResult.blocks`) is kept where the
     rows fit, with zero blocks appended (zero weight).  Otherwise ``P`` is the one of
     :data:`_ROWS_PER_BLOCK` with the least padded work and each bucket gets 1/16 more blocks
-    than it needs (:func:`_headroom`): foot points move between faces from one
-    outer iteration to the next, and the blocks needed with them (bunny scan, 2,000 faces: by
-    up to ~2 %).
+    than it needs, rounded up to one of a few sizes (:func:`_headroom`): foot points move
+    between faces from one outer iteration to the next, and the blocks needed with them (bunny
+    scan, 2,000 faces: by up to ~2 %), and fits of similar data share the compiled solve.
     """
     import jax.numpy as jnp
 
@@ -235,9 +234,25 @@ _ROWS_PER_BLOCK = (8, 12, 16)
 
 
 def _headroom(needed: int) -> int:
-    """A padded block count: 1/16 more than ``needed`` (at least 32 more: a bucket of a few
-    dozen blocks varies by more than 1/16), rounded up to a multiple of 64."""
-    return -(-(needed + max(needed // 16, 32)) // 64) * 64
+    """A padded block count: at least 1/16 more than ``needed`` (at least 32 more: a bucket of
+    a few dozen blocks varies by more than 1/16), then the next of a few sizes, multiples of 64
+    about 2^¼ apart (:func:`_size_class`)."""
+    return _size_class(needed + max(needed // 16, 32))
+
+
+def _size_class(n: int) -> int:
+    """The smallest multiple of 64 of the form ``⌈64·2^(k/4)⌉₆₄`` that is at least ``n``.
+
+    The shapes of a compiled solve are rounded to these, so that the fits of other data of a
+    similar size (another scan, another decimation of the initial mesh) find it in the
+    compilation cache (:func:`compilation_cache_dir`) instead of compiling their own (~3 s on
+    this project's 2-core machine).  Padding costs up to ~19 % more rows, ~9 % on average, in
+    every linear-solve iteration: ~0.02 s per outer iteration at 2,000 faces.
+    """
+    size = 64.0
+    while -(-int(np.ceil(size)) // 64) * 64 < n:
+        size *= 2.0**0.25
+    return -(-int(np.ceil(size)) // 64) * 64
 
 
 def solve_lm(
@@ -280,34 +295,146 @@ def solve_lm(
         blocks: the previous solve's layout (:attr:`LMResult.blocks`), kept where the rows fit
             so that the compiled solve is reused (:func:`pack_terms`).
     """
-    _, jnp, lx, optx = _jax()
+    _, jnp, _, _ = _jax()
     diag = terms.diag
     packed, layout = pack_terms(terms, blocks)
-    root, inverse_root = _block_jacobi(terms, len(vertices))
-    linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
-    if method == "lm":
-        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear)
-    elif method == "gn":
-        solver = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=linear)
-    else:
+    # Vertices padded to a multiple of 64, so that meshes of about one size share a compiled
+    # solve; no row touches the padding, and LSMR, starting at zero, leaves it there.
+    num_vertices = len(vertices)
+    padded = -(-num_vertices // 64) * 64
+    root, inverse_root = (
+        np.concatenate([m, np.broadcast_to(np.eye(3), (padded - num_vertices, 3, 3))])
+        for m in _block_jacobi(terms, num_vertices)
+    )
+    vertices = np.concatenate([vertices, np.zeros((padded - num_vertices, 3))])
+    if method not in ("gn", "lm"):
         raise ValueError(f"method must be 'gn' or 'lm', got {method!r}")
+    config = (method, rtol, atol, 1 if method == "gn" else max_steps, lsmr_steps, lsmr_tol)
     args = (packed, diag, jnp.asarray(inverse_root))
     y0 = jnp.asarray(np.einsum("vij,vj->vi", root, vertices))
-    steps = 1 if method == "gn" else max_steps
-    sol = optx.least_squares(_scaled_residual, solver, y0, args=args, max_steps=steps, throw=False)
-    y = sol.state.y_eval if method == "gn" else sol.value
-    x = np.einsum("vij,vj->vi", inverse_root, np.asarray(y))
+    y, steps, code = _run_solve(config, y0, args)
+    x = np.einsum("vij,vj->vi", inverse_root, np.asarray(y))[:num_vertices]
     # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s).
     import torch
 
     loss = float(terms.torch_loss(torch.from_numpy(x)))
     return LMResult(
         vertices=x,
-        result=str(sol.result),
-        steps=int(sol.stats["num_steps"]),
+        result=("successful", "max_steps_reached", "failed")[int(code)],
+        steps=int(steps),
         loss=loss,
         blocks=layout,
     )
+
+
+def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
+    """The optimistix solve: ``(y, steps, result code)`` from ``y0`` (``config``: method,
+    rtol, atol, steps, LSMR steps and tolerance; see :func:`solve_lm`)."""
+    _, jnp, lx, optx = _jax()
+    method, rtol, atol, steps, lsmr_steps, lsmr_tol = config
+    linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
+    if method == "lm":
+        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear)
+    else:
+        solver = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=linear)
+    sol = optx.least_squares(_scaled_residual, solver, y0, args=args, max_steps=steps, throw=False)
+    y = sol.state.y_eval if method == "gn" else sol.value
+    # 0: converged, 1: stopped at max_steps (a Gauss–Newton solve's one step, by design), 2: other
+    code = jnp.where(
+        sol.result == optx.RESULTS.successful,
+        0,
+        jnp.where(sol.result == optx.RESULTS.nonlinear_max_steps_reached, 1, 2),
+    )
+    return y, sol.stats["num_steps"], code
+
+
+#: Solves of this process, by :func:`_export_key`: the exported program, compiled.
+_SOLVES: dict[str, Any] = {}
+
+
+def _run_solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
+    """:func:`_solve`, traced once per machine for each configuration and shapes.
+
+    JAX's persistent cache keeps the compiled program, but a new process still traces and
+    lowers the solve before it can look it up (~1.1 s at 2,000 faces: optimistix, lineax and
+    the residual make a large program).  So the traced solve is exported (``jax.export``: the
+    serialized StableHLO) into the cache directory and later processes deserialize it: on the
+    bunny scan at 2,000 faces the first solve of a process took 0.47 s instead of 3.9 s (no
+    cache) and ~1.4 s (the compiled program only).  The key holds the versions of JAX and the
+    solver libraries and this module's source, so a changed solve is exported anew; a file
+    that cannot be read is replaced.  With the cache off the solve is only jitted.
+    """
+    import jax
+
+    key = _export_key(config, (y0, args))
+    call = _SOLVES.get(key)
+    if call is None:
+        directory = compilation_cache_dir()
+        if directory is not None and _can_serialize():
+            path = directory / "exported" / f"{key}.bin"
+            call = jax.jit(_exported(path, config, y0, args).call)
+        else:
+            call = jax.jit(partial(_solve, config))
+        _SOLVES[key] = call
+    return call(y0, args)
+
+
+def _exported(path: Path, config: tuple, y0: Any, args: Any) -> Any:
+    """The exported solve at ``path``, or exported now (and written there, atomically)."""
+    import jax
+    from jax import export
+
+    try:
+        return export.deserialize(bytearray(path.read_bytes()))
+    except Exception:  # absent, truncated, or from another program: export anew
+        pass
+    exported = export.export(jax.jit(lambda y, a: _solve(config, y, a)))(y0, args)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(exported.serialize())
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only cache: this process keeps its export in memory
+    return exported
+
+
+def _can_serialize() -> bool:
+    """Whether ``jax.export`` can serialize here (it needs the flatbuffers package)."""
+    try:
+        import flatbuffers  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@cache
+def _source_digest() -> str:
+    """SHA-256 of this module's source (the residual and the solve are written here)."""
+    import hashlib
+
+    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+
+
+def _export_key(config: tuple, operands: Any) -> str:
+    """A digest of what the exported solve depends on: the software, this module's source, the
+    configuration and the operands' tree, shapes and dtypes."""
+    import hashlib
+    from importlib.metadata import version
+
+    import jax
+
+    leaves, tree = jax.tree.flatten(operands)
+    text = repr(
+        (
+            [version(p) for p in ("jax", "jaxlib", "optimistix", "lineax", "equinox")],
+            _source_digest(),
+            config,
+            str(tree),
+            [(np.shape(leaf), str(getattr(leaf, "dtype", type(leaf).__name__))) for leaf in leaves],
+        )
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
 def _scaled_residual(y: Any, args: Any) -> Any:

@@ -121,3 +121,52 @@ def test_load_solver_turns_the_persistent_cache_on_or_off(tmp_path, setting):
         assert out == str(cache) and cache.is_dir()
     else:
         assert out == "None" and not cache.exists()
+
+
+def test_exported_solve_is_written_once_and_loaded_after(monkeypatch, tmp_path):
+    # A new process deserializes the traced solve instead of tracing it again (fitting.lm's
+    # _run_solve): the loaded program gives what the plain jitted solve gives, a file that
+    # cannot be read is exported anew, and other shapes get a file of their own.
+    from jax import export
+
+    import fitting.lm as lm
+
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    rng = np.random.default_rng(8)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    surf = loopdiff.LoopSurface(f)
+    x = torch.from_numpy(v + 0.05 * rng.standard_normal(v.shape))
+    pts = v[rng.integers(len(v), size=300)] * 1.1 + 0.02 * rng.standard_normal((300, 3))
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    terms = build_terms(surf, x, pts, foot, FitWeights(), 2.0, smooth_rows=thin_plate_rows(surf))
+
+    monkeypatch.setattr(lm, "_SOLVES", {})
+    monkeypatch.setenv(lm.CACHE_ENV, "off")
+    plain = solve_lm(terms, x.numpy())
+    assert plain.result == "max_steps_reached" and plain.steps == 1  # Gauss–Newton's one step
+
+    monkeypatch.setenv(lm.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(lm, "_SOLVES", {})
+    first = solve_lm(terms, x.numpy())
+    (path,) = (tmp_path / "exported").glob("*.bin")
+    np.testing.assert_allclose(first.vertices, plain.vertices, rtol=0, atol=1e-12)
+
+    def no_export(*args, **kwargs):
+        raise AssertionError("traced again instead of loaded")
+
+    monkeypatch.setattr(lm, "_SOLVES", {})  # as in a new process
+    with monkeypatch.context() as m:
+        m.setattr(export, "export", no_export)
+        loaded = solve_lm(terms, x.numpy())
+    np.testing.assert_allclose(loaded.vertices, plain.vertices, rtol=0, atol=1e-12)
+
+    path.write_bytes(b"not an exported program")
+    monkeypatch.setattr(lm, "_SOLVES", {})
+    again = solve_lm(terms, x.numpy())
+    np.testing.assert_allclose(again.vertices, plain.vertices, rtol=0, atol=1e-12)
+    assert export.deserialize(bytearray(path.read_bytes())) is not None
+
+    monkeypatch.setattr(lm, "_SOLVES", {})
+    other = solve_lm(terms, x.numpy(), lsmr_steps=50)
+    assert len(list((tmp_path / "exported").glob("*.bin"))) == 2
+    assert np.isfinite(other.vertices).all()
