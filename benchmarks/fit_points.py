@@ -8,15 +8,17 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    the points, ``fit_points`` with its defaults; wall time of initial mesh + fit + final metrics,
    RMS point-to-limit-surface distance on all points and on every 10th point (the protocol of
    ``shared/data/README.md``), relative to the 0.2502 m diagonal of ``stanford-bunny.obj``.
-2. **Methods**: the same initial mesh (built once, outside the timings) fitted with ``lm``
+2. **Methods**: the protocol's initial mesh (built once, outside the timings) fitted with ``lm``
    (optimistix Gauss–Newton), ``adam`` and ``lbfgs``; RMS against wall time per control mesh,
    and the time each reaches Adam's final RMS — the ratio is the issue's "≥ 5× sooner".  Each
    control mesh is measured twice: on the protocol's points (every 10th of the scan, measured
    after the fit, outside the timing) and on the fit subset (the fit's own history).  The fit
    subset's RMS keeps falling after the surface stopped getting closer to the scan (the surface
    bends towards the subset's points), so the protocol's points are the measure of the ratio.
-   A second Adam / Gauss–Newton pair, Adam first, shows how much the ratio moves with this
-   VM's speed, which drifts by up to ~30 % between runs.
+   The first Gauss–Newton run compiles its solve (an empty compilation cache of its own, as the
+   first fit of that size on a machine); a second Adam / Gauss–Newton pair, Adam first, loads
+   the solve the protocol's 2,000-face fit compiled (as every later fit of that size does) and
+   shows how much the ratio moves with this VM's speed, which drifts by up to ~30 %.
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
    counts, scored on the same points (exact point-to-triangle distances).  Each decimation is
@@ -141,6 +143,8 @@ def case_method(spec: dict) -> dict:
     import fitting
     from fitting.projection import foot_points
 
+    if spec.get("cache"):
+        os.environ[CACHE_ENV] = spec["cache"]  # before fitting.lm enables the cache
     pts, diag, _ = _scan(spec["quick"])
     init = np.load(spec["init"])
     meshes: list[np.ndarray] = []
@@ -336,8 +340,9 @@ def main() -> None:
     quick = args.quick
     RESULTS.mkdir(exist_ok=True)
     # One empty compilation cache for this run, inherited by every case: each protocol fit (a
-    # face count of its own) compiles its solve as a first run on a machine does; the methods'
-    # Gauss-Newton runs, on the 2,000-face protocol's shapes, load it as every later run does.
+    # face count of its own) compiles its solve as a first run on a machine does; the second
+    # methods pair's Gauss-Newton run, from the 2,000-face protocol's initial mesh, loads it as
+    # every later run does (the first one has an empty cache of its own).
     cache = tempfile.mkdtemp(prefix="loopdiff-jax-")
     os.environ[CACHE_ENV] = cache
     pts, diag, name = _scan(quick)
@@ -364,10 +369,12 @@ def main() -> None:
         )
     report["protocol"] = proto
 
-    # 2. methods from one initial mesh
-    from fitting.init import initial_mesh
+    # 2. methods from one initial mesh: the protocol's (fit_points with no iterations returns
+    # the initial mesh it builds, the scan's isolated points left out)
+    import fitting
 
-    v0, f0 = initial_mesh(pts, faces=2000)
+    start = fitting.fit_points(pts, faces=2000, iterations=0, method="adam")  # no JAX here
+    v0, f0 = start.vertices, start.faces
     with tempfile.TemporaryDirectory() as tmp:
         init_path = os.path.join(tmp, "init.npz")
         np.savez(init_path, vertices=v0, faces=f0)
@@ -378,12 +385,17 @@ def main() -> None:
             "lbfgs": {"iterations": 60, "tolerance": 0.0, "time_limit": 200 * scale},
         }
 
-        def run_method(m: str) -> dict:
-            return _run_case("method", {"quick": quick, "init": init_path, "method": m, **plan[m]})
+        def run_method(m: str, cache: str | None = None) -> dict:
+            spec = {"quick": quick, "init": init_path, "method": m, "cache": cache, **plan[m]}
+            return _run_case("method", spec)
 
+        # Gauss-Newton first with a compilation cache of its own, empty: it compiles its solve
+        # as the first fit of this size on a machine does.  The second pair's run loads the
+        # solve that the protocol's 2,000-face fit compiled (the run's cache), as later fits do.
         methods = {}
         for m in plan:
-            methods[m] = r = run_method(m)
+            cold = os.path.join(tmp, "empty-cache") if m == "lm" else None
+            methods[m] = r = run_method(m, cold)
             print(
                 f"{m:6s}: {r['iterations']:3d} its in {r['wall_seconds']:6.1f} s ({r['status']}), "
                 f"final RMS {r['rms_all']:.3e} all / {r['rms_every_10th']:.3e} every 10th, "
@@ -400,24 +412,26 @@ def main() -> None:
             t, sp = q[m]["seconds_to_adam_final"], q[m]["speedup_vs_adam"]
             print(f"  {m:6s}: " + (f"{t:7.1f} s  ({sp:5.1f}x Adam)" if t and sp else "never"))
     report["methods"] = methods
-    report["time_to_adam_final"] = ratios
+    report["time_to_adam_final"] = {**ratios, "lm_compilation": "compiled in the run (empty cache)"}
     repeat = _speedups(pair, pair["adam"])
     report["time_to_adam_final_repeat"] = {
         **repeat,
+        "lm_compilation": "loaded from the cache (compiled by the 2,000-face protocol fit)",
         "curves": {m: pair[m]["curve"] for m in pair},
     }
     for key, label in _MEASURES.items():
         q = repeat[key]
         sp = q["lm"]["speedup_vs_adam"]
         print(
-            f"second pair (adam first), on {label}: Adam's final {q['target_rms']:.3e} at "
+            f"second pair (adam first, lm's solve compiled), on {label}: Adam's final {q['target_rms']:.3e} at "
             f"{q['adam']['seconds_to_adam_final']:.1f} s, "
             + (f"lm at {q['lm']['seconds_to_adam_final']:.1f} s ({sp:.1f}x)" if sp else "lm never")
         )
     # --quick writes its own picture, as it writes its own JSON: not over the full run's.
     suffix = "_quick" if quick else ""
     targets = {key: ratios[key]["target_rms"] for key in _MEASURES}
-    _plot(methods, RESULTS / f"fit_points_time_to_accuracy{suffix}.png", targets)
+    curves = {**methods, "lm, solve compiled before": pair["lm"]}
+    _plot(curves, RESULTS / f"fit_points_time_to_accuracy{suffix}.png", targets)
 
     # 3. against quadric decimation of the reference reconstruction
     dec = _run_case("decimation", {"quick": quick, "counts": [1000, 2000, 5000]})

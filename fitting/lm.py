@@ -410,24 +410,26 @@ def _can_serialize() -> bool:
 
 @cache
 def _source_digest() -> str:
-    """SHA-256 of this module's source (the residual and the solve are written here)."""
+    """SHA-256 of this module's source (the residual and the solve are written here) and the
+    versions of the libraries the solve is traced with (once per process: reading packages'
+    metadata took 20 ms)."""
     import hashlib
+    from importlib.metadata import version
 
-    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+    versions = [version(p) for p in ("jax", "jaxlib", "optimistix", "lineax", "equinox")]
+    return hashlib.sha256(Path(__file__).read_bytes() + repr(versions).encode()).hexdigest()
 
 
 def _export_key(config: tuple, operands: Any) -> str:
     """A digest of what the exported solve depends on: the software, this module's source, the
     configuration and the operands' tree, shapes and dtypes."""
     import hashlib
-    from importlib.metadata import version
 
     import jax
 
     leaves, tree = jax.tree.flatten(operands)
     text = repr(
         (
-            [version(p) for p in ("jax", "jaxlib", "optimistix", "lineax", "equinox")],
             _source_digest(),
             config,
             str(tree),
