@@ -12,7 +12,8 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    (optimistix Gauss–Newton), ``adam`` and ``lbfgs``; RMS against wall time per control mesh,
    and the time each reaches Adam's final RMS — the ratio is the issue's "≥ 5× sooner".  Each
    control mesh is measured twice: on the protocol's points (every 10th of the scan, measured
-   after the fit, outside the timing) and on the fit subset (the fit's own history).  The fit
+   after the fit, outside the timing, from tessellation seeds as the final metrics are) and on
+   the fit subset (the fit's own history).  The fit
    subset's RMS keeps falling after the surface stopped getting closer to the scan (the surface
    bends towards the subset's points), so the protocol's points are the measure of the ratio.
    The first Gauss–Newton run compiles its solve (an empty compilation cache of its own, as the
@@ -162,9 +163,12 @@ def case_method(spec: dict) -> dict:
     assert res.distances is not None
     curve = _curve(res, diag)
     protocol = torch.from_numpy(pts[::10])
-    foot = None
     for entry, vertices in zip(curve, meshes, strict=True):
-        foot = foot_points(res.surface, torch.from_numpy(vertices), protocol, previous=foot)
+        # From tessellation seeds, as the final metrics are (those of all points, of which
+        # these are every 10th): a warm start from the previous mesh's foot points keeps their
+        # sheets, and a few dozen points that a later mesh brings closer to another sheet kept
+        # the chained measure ~0.1 % above the final one, whose value is the target.
+        foot = foot_points(res.surface, torch.from_numpy(vertices), protocol, tolerance=1e-5)
         entry["rms_every_10th"] = float(np.sqrt(np.mean(foot.distance.numpy() ** 2)) / diag)
     return {
         "method": spec["method"],
@@ -421,11 +425,16 @@ def main() -> None:
     }
     for key, label in _MEASURES.items():
         q = repeat[key]
-        sp = q["lm"]["speedup_vs_adam"]
+        t_adam, t_lm, sp = (
+            q["adam"]["seconds_to_adam_final"],
+            q["lm"]["seconds_to_adam_final"],
+            q["lm"]["speedup_vs_adam"],
+        )
         print(
-            f"second pair (adam first, lm's solve compiled), on {label}: Adam's final {q['target_rms']:.3e} at "
-            f"{q['adam']['seconds_to_adam_final']:.1f} s, "
-            + (f"lm at {q['lm']['seconds_to_adam_final']:.1f} s ({sp:.1f}x)" if sp else "lm never")
+            f"second pair (adam first, lm's solve compiled), on {label}: "
+            f"Adam's final {q['target_rms']:.3e} at "
+            + (f"{t_adam:.1f} s, " if t_adam else "never, ")
+            + (f"lm at {t_lm:.1f} s ({sp:.1f}x)" if t_lm and sp else "lm never")
         )
     # --quick writes its own picture, as it writes its own JSON: not over the full run's.
     suffix = "_quick" if quick else ""
