@@ -101,9 +101,11 @@ def _jax() -> tuple[Any, Any, Any, Any]:
 
 
 def load_solver() -> None:
-    """Import JAX, optimistix and lineax and enable float64 (1.5–2 s on this project's
-    2-core machine); :func:`fitting.fit_points` does it before its clock starts."""
-    _jax()
+    """Import JAX, optimistix and lineax, enable float64 and start JAX's CPU backend (1.5–2 s,
+    and 0.05–0.25 s for the backend, on this project's 2-core machine); :func:`fitting.fit_points`
+    does it before its clock starts, as torch is imported and initialized before it."""
+    jax, _, _, _ = _jax()
+    jax.devices()  # the backend starts on first use otherwise: inside the first solve
 
 
 def _residual(x: Any, args: Any) -> Any:
@@ -189,7 +191,9 @@ def pack_terms(
     between faces from one outer iteration to the next, and the blocks needed with them (bunny
     scan, 2,000 faces: by up to ~2 %), and fits of similar data share the compiled solve.
     """
-    import jax.numpy as jnp
+    # device_put, not jnp.asarray: that stages a conversion, which XLA compiles once per new
+    # shape, ~24 of them in a fit's first solve (0.5-0.7 s of it on the bunny scan).
+    from jax import device_put as put
 
     packed: list[dict[str, Any]] = []
     used: list[Layout] = []
@@ -211,17 +215,17 @@ def pack_terms(
         parts = []
         for t in group:
             part = {
-                "target": jnp.asarray(take_rows(order, t["target"])),
-                "sqrt_w": jnp.asarray(take_rows(order, np.sqrt(t["weight"]))),
+                "target": put(take_rows(order, t["target"])),
+                "sqrt_w": put(take_rows(order, np.sqrt(t["weight"]))),
             }
             if "normal" in t:
-                part["normal"] = jnp.asarray(take_rows(order, t["normal"]))
+                part["normal"] = put(take_rows(order, t["normal"]))
             parts.append(part)
         packed.append(
             {
-                "support": [jnp.asarray(b.support) for b in buckets],
-                "value": [jnp.asarray(b.value) for b in buckets],
-                "value_t": [jnp.asarray(b.value.transpose(0, 2, 1).copy()) for b in buckets],
+                "support": [put(b.support) for b in buckets],
+                "value": [put(b.value) for b in buckets],
+                "value_t": [put(b.value.transpose(0, 2, 1).copy()) for b in buckets],
                 "parts": parts,
             }
         )
@@ -295,7 +299,7 @@ def solve_lm(
         blocks: the previous solve's layout (:attr:`LMResult.blocks`), kept where the rows fit
             so that the compiled solve is reused (:func:`pack_terms`).
     """
-    _, jnp, _, _ = _jax()
+    jax, _, _, _ = _jax()
     diag = terms.diag
     packed, layout = pack_terms(terms, blocks)
     # Vertices padded to a multiple of 64, so that meshes of about one size share a compiled
@@ -310,8 +314,8 @@ def solve_lm(
     if method not in ("gn", "lm"):
         raise ValueError(f"method must be 'gn' or 'lm', got {method!r}")
     config = (method, rtol, atol, 1 if method == "gn" else max_steps, lsmr_steps, lsmr_tol)
-    args = (packed, diag, jnp.asarray(inverse_root))
-    y0 = jnp.asarray(np.einsum("vij,vj->vi", root, vertices))
+    args = (packed, diag, jax.device_put(inverse_root))
+    y0 = jax.device_put(np.einsum("vij,vj->vi", root, vertices))
     y, steps, code = _run_solve(config, y0, args)
     x = np.einsum("vij,vj->vi", inverse_root, np.asarray(y))[:num_vertices]
     # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s).

@@ -8,7 +8,7 @@ import torch
 import trimesh
 
 import loopdiff
-from fitting.lm import _block_jacobi, solve_lm
+from fitting.lm import _block_jacobi, load_solver, pack_terms, solve_lm
 from fitting.objective import FitWeights, build_terms, thin_plate_rows
 from fitting.projection import foot_points
 
@@ -62,6 +62,33 @@ def test_inner_solve_reaches_the_least_squares_minimum(point_weight):
     # earlier scalar scaling stopped 7e-5 and 5e-4 above it for these two weights).
     sol = solve_lm(terms, x.numpy())
     assert best <= sol.loss <= best * (1 + 1e-5)
+
+
+def test_packing_the_terms_compiles_nothing(caplog):
+    # The packed arrays are copied to the device as they are: jnp.asarray staged a dtype
+    # conversion that XLA compiled for every new shape, ~24 times (0.5-0.7 s) in a fit's first
+    # solve on the bunny scan.
+    import jax
+
+    load_solver()
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    surf = loopdiff.LoopSurface(np.asarray(mesh.faces))
+    rng = np.random.default_rng(5)
+    x = torch.from_numpy(np.asarray(mesh.vertices) * [1.0, 0.8, 0.6])
+    # A point count no other test uses, so that no buffer of these shapes was ever compiled.
+    pts = surf(x, torch.from_numpy(rng.integers(80, size=517)), torch.full((517, 2), 0.3))
+    pts = pts.numpy() + 0.01 * rng.standard_normal((517, 3))
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    terms = build_terms(surf, x, pts, foot, FitWeights(), 2.0, smooth_rows=thin_plate_rows(surf))
+    jax.config.update("jax_log_compiles", True)
+    try:
+        with caplog.at_level("DEBUG", logger="jax"):
+            packed, _ = pack_terms(terms)
+    finally:
+        jax.config.update("jax_log_compiles", False)
+    assert packed and packed[0]["value"]
+    compiled = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling")]
+    assert not compiled, compiled[:3]
 
 
 def test_block_jacobi_whitens_the_diagonal_blocks_of_the_normal_matrix():
