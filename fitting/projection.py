@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from loopdiff import LoopSurface
 from loopdiff.tessellate import face_centroids
 
-__all__ = ["FootPoints", "foot_points"]
+__all__ = ["FootPoints", "foot_points", "seed_map"]
 
 # Parameters of the point at fraction s along edge k of a face (edge k runs c_k -> c_{k+1}).
 _EDGE_START = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
@@ -272,7 +272,7 @@ def _seed_samples(
     bunny scan (2,000 faces, 128k seeds) 4 ms instead of 100 ms of evaluation.
     """
     seed_face, seed_uv = _seed_parameters(surf, level)
-    if len(seed_face) > _SEED_CACHE_LIMIT or x.device.type != "cpu":
+    if x.device.type != "cpu" or (matrix := seed_map(surf, level)) is None:
         (samples,) = _evaluate_chunked(
             surf,
             x,
@@ -282,11 +282,23 @@ def _seed_samples(
             ("position",),
         )
         return samples, seed_face, seed_uv
+    samples = torch.from_numpy(matrix @ x.numpy().astype(np.float64)).to(x.dtype)
+    return samples, seed_face, seed_uv
+
+
+def seed_map(surf: LoopSurface, level: int = 3) -> sp.csr_matrix | None:
+    """The sparse map (seeds × vertices) from control points to the limit positions of the
+    tessellation seeds of :func:`foot_points` (``seed_level``), built on first use and kept
+    with the surface; None where there would be more than ``_SEED_CACHE_LIMIT`` seeds (they
+    are evaluated instead).  A fit builds it with the surface's other tables before its clock
+    starts (bunny scan, 2,000 faces: 0.3 s)."""
+    seed_face, seed_uv = _seed_parameters(surf, level)
+    if len(seed_face) > _SEED_CACHE_LIMIT:
+        return None
     maps = _SEED_MAPS.setdefault(surf, {})
     if level not in maps:
         maps[level] = surf.basis_map(torch.from_numpy(seed_face), torch.from_numpy(seed_uv)).matrix
-    samples = torch.from_numpy(maps[level] @ x.numpy().astype(np.float64)).to(x.dtype)
-    return samples, seed_face, seed_uv
+    return maps[level]
 
 
 def _evaluate_chunked(
