@@ -17,9 +17,10 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    subset's RMS keeps falling after the surface stopped getting closer to the scan (the surface
    bends towards the subset's points), so the protocol's points are the measure of the ratio.
    The first Gauss–Newton run compiles its solve (an empty compilation cache of its own, as the
-   first fit of that size on a machine); a second Adam / Gauss–Newton pair, Adam first, loads
-   the solve the protocol's 2,000-face fit compiled (as every later fit of that size does) and
-   shows how much the ratio moves with this VM's speed, which drifts by up to ~30 %.
+   first fit of that size on a machine); two more Adam / Gauss–Newton pairs, one in each
+   order, load the solve the protocol's 2,000-face fit compiled (as every later fit of that
+   size does) and show how much the ratio moves with this VM's speed, which drifts by up to
+   ~30 %.
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
    counts, scored on the same points (exact point-to-triangle distances).  Each decimation is
@@ -389,9 +390,9 @@ def main() -> None:
             "lbfgs": {"iterations": 60, "tolerance": 0.0, "time_limit": 200 * scale},
         }
 
-        def run_method(m: str, cache: str | None = None) -> dict:
+        def run_method(m: str, cache: str | None = None, **change) -> dict:
             spec = {"quick": quick, "init": init_path, "method": m, "cache": cache, **plan[m]}
-            return _run_case("method", spec)
+            return _run_case("method", {**spec, **change})
 
         # Gauss-Newton first with a compilation cache of its own, empty: it compiles its solve
         # as the first fit of this size on a machine does.  The second pair's run loads the
@@ -406,8 +407,12 @@ def main() -> None:
                 f"peak {r['peak_mb']:.0f} MB"
             )
         # This VM's speed drifts by up to ~30 % within minutes, and these runs are sequential:
-        # a second Adam/Gauss-Newton pair, in the other order, shows how much the ratio moves.
-        pair = {m: run_method(m) for m in ("adam", "lm")}
+        # two more Adam / Gauss-Newton pairs, in both orders, with the solve compiled before
+        # (20 Gauss-Newton iterations: it reaches Adam's final RMS in about 10).
+        pairs = [
+            {m: run_method(m, **({"iterations": 20} if m == "lm" else {})) for m in order}
+            for order in (("adam", "lm"), ("lm", "adam"))
+        ]
     ratios = _speedups(methods, methods["adam"])
     for key, label in _MEASURES.items():
         q = ratios[key]
@@ -417,29 +422,32 @@ def main() -> None:
             print(f"  {m:6s}: " + (f"{t:7.1f} s  ({sp:5.1f}x Adam)" if t and sp else "never"))
     report["methods"] = methods
     report["time_to_adam_final"] = {**ratios, "lm_compilation": "compiled in the run (empty cache)"}
-    repeat = _speedups(pair, pair["adam"])
-    report["time_to_adam_final_repeat"] = {
-        **repeat,
+    compiled = []
+    for pair in pairs:
+        order = "adam first" if next(iter(pair)) == "adam" else "lm first"
+        curves = {m: pair[m]["curve"] for m in pair}
+        compiled.append({"order": order, **_speedups(pair, pair["adam"]), "curves": curves})
+    report["time_to_adam_final_compiled"] = {
         "lm_compilation": "loaded from the cache (compiled by the 2,000-face protocol fit)",
-        "curves": {m: pair[m]["curve"] for m in pair},
+        "pairs": compiled,
     }
     for key, label in _MEASURES.items():
-        q = repeat[key]
-        t_adam, t_lm, sp = (
-            q["adam"]["seconds_to_adam_final"],
-            q["lm"]["seconds_to_adam_final"],
-            q["lm"]["speedup_vs_adam"],
-        )
-        print(
-            f"second pair (adam first, lm's solve compiled), on {label}: "
-            f"Adam's final {q['target_rms']:.3e} at "
-            + (f"{t_adam:.1f} s, " if t_adam else "never, ")
-            + (f"lm at {t_lm:.1f} s ({sp:.1f}x)" if t_lm and sp else "lm never")
-        )
+        for q in compiled:
+            t_adam, t_lm, sp = (
+                q[key]["adam"]["seconds_to_adam_final"],
+                q[key]["lm"]["seconds_to_adam_final"],
+                q[key]["lm"]["speedup_vs_adam"],
+            )
+            print(
+                f"pair, {q['order']}, lm's solve compiled before, on {label}: "
+                f"Adam's final {q[key]['target_rms']:.3e} at "
+                + (f"{t_adam:.1f} s, " if t_adam else "never, ")
+                + (f"lm at {t_lm:.1f} s ({sp:.1f}x)" if t_lm and sp else "lm never")
+            )
     # --quick writes its own picture, as it writes its own JSON: not over the full run's.
     suffix = "_quick" if quick else ""
     targets = {key: ratios[key]["target_rms"] for key in _MEASURES}
-    curves = {**methods, "lm, solve compiled before": pair["lm"]}
+    curves = {**methods, "lm, solve compiled before": pairs[0]["lm"]}
     _plot(curves, RESULTS / f"fit_points_time_to_accuracy{suffix}.png", targets)
 
     # 3. against quadric decimation of the reference reconstruction
