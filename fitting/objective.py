@@ -36,6 +36,7 @@ from .ell import bucket_rows
 from .projection import FootPoints
 
 __all__ = [
+    "ROBUST_LOSSES",
     "FitWeights",
     "LinearTerms",
     "build_terms",
@@ -85,6 +86,26 @@ class FitWeights:
     robust: str | None = "cauchy"
     robust_scale: float = 3.0
     robust_floor: float = 3e-3
+
+    def __post_init__(self) -> None:
+        # Checked here, not in the fit's first reweighting: a misspelt loss fails at once.
+        _check_robust(self.robust)
+        for name in ("tangent", "point", "two_sided", "thin_plate", "laplacian", "robust_floor"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"FitWeights.{name} must be finite and >= 0, got {value!r}")
+        if not (np.isfinite(self.robust_scale) and self.robust_scale > 0):
+            raise ValueError(f"FitWeights.robust_scale must be > 0, got {self.robust_scale!r}")
+
+
+#: The robust losses of :class:`FitWeights` (``robust``; or None, plain least squares).
+ROBUST_LOSSES = ("cauchy", "geman-mcclure", "huber")
+
+
+def _check_robust(kind: object) -> None:
+    if kind is not None and kind not in ROBUST_LOSSES:
+        names = ", ".join(repr(k) for k in ROBUST_LOSSES)
+        raise ValueError(f"robust must be one of {names} or None, got {kind!r}")
 
 
 @dataclass
@@ -160,6 +181,7 @@ def robust_weights(
 ) -> np.ndarray:
     """IRLS weights for distances: Huber ``min(1, c/d)`` or Cauchy ``1/(1 + (d/c)²)``,
     ``c`` = :func:`robust_threshold`."""
+    _check_robust(kind)
     if kind is None:
         return np.ones_like(distance)
     c = robust_threshold(distance, scale, floor)
@@ -167,9 +189,7 @@ def robust_weights(
         return np.minimum(1.0, c / np.maximum(distance, 1e-300))
     if kind == "cauchy":
         return 1.0 / (1.0 + (distance / c) ** 2)
-    if kind == "geman-mcclure":
-        return 1.0 / (1.0 + (distance / c) ** 2) ** 2
-    raise ValueError(f"robust must be 'huber', 'cauchy', 'geman-mcclure' or None, got {kind!r}")
+    return 1.0 / (1.0 + (distance / c) ** 2) ** 2  # Geman-McClure
 
 
 def _ell(w: torch.Tensor, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:

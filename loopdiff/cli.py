@@ -1152,6 +1152,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--robust",
+        # fitting.objective.ROBUST_LOSSES, spelt out: the parser does not import fitting
+        # (tests/test_cli.py checks that the two agree).
         choices=("cauchy", "geman-mcclure", "huber", "none"),
         default="cauchy",
         help="robust loss of the distances: cauchy (default); geman-mcclure for data with "

@@ -606,6 +606,16 @@ def test_fit_points_robust_reaches_fit_points(ico: Path, monkeypatch) -> None:
     assert main(["fit-points", str(ico.parent / "few.xyz"), "-o", "x", "--robust", "tukey"]) == 2
 
 
+def test_fit_points_robust_choices_are_the_objectives_losses() -> None:
+    # The parser spells the losses out (it does not import fitting): they must stay the same.
+    from fitting.objective import ROBUST_LOSSES
+    from loopdiff.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    robust = next(a for a in sub.choices["fit-points"]._actions if a.dest == "robust")
+    assert sorted(robust.choices) == sorted((*ROBUST_LOSSES, "none"))
+
+
 def test_fit_points_mesh_samples(ico: Path, monkeypatch, capsys) -> None:
     # A mesh file's data is its vertices and area samples of its faces: 30,000 by default,
     # --mesh-samples N or 0 (vertices only).  In-process, with a fake fit_points, as above.  A

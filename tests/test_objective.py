@@ -157,6 +157,20 @@ def test_robust_weights_cauchy_huber_and_floor():
         robust_weights(d, "tukey", 1.5)
 
 
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"robust": "tukey"}, "robust must be one of 'cauchy'"),
+        ({"point": -1e-3}, "FitWeights.point must be finite and >= 0"),
+        ({"thin_plate": float("nan")}, "FitWeights.thin_plate must be finite"),
+        ({"robust_scale": 0.0}, "FitWeights.robust_scale must be > 0"),
+    ],
+)
+def test_fit_weights_name_a_bad_value(change, message):
+    with pytest.raises(ValueError, match=message):
+        FitWeights(**change)
+
+
 def test_two_sided_weights_vanish_across_a_hole():
     # Data only on the upper half of a sphere: surface samples on the lower half have their
     # nearest data point far away, so the two-sided term does not pull them across the hole.
