@@ -35,6 +35,20 @@ def _dense(terms, num_vertices):
     return np.array(rows), np.array(rhs)
 
 
+def _sphere_terms(seed: int, count: int = 300):
+    """``(v, x, terms)``: a perturbed icosphere's control points ``x`` (``v`` unperturbed) and
+    the terms of ``count`` noisy points around it at their foot points."""
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    rng = np.random.default_rng(seed)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    surf = loopdiff.LoopSurface(f)
+    x = torch.from_numpy(v + 0.05 * rng.standard_normal(v.shape))
+    pts = v[rng.integers(len(v), size=count)] * 1.1 + 0.02 * rng.standard_normal((count, 3))
+    foot = foot_points(surf, x, torch.from_numpy(pts))
+    terms = build_terms(surf, x, pts, foot, FitWeights(), 2.0, smooth_rows=thin_plate_rows(surf))
+    return v, x, terms
+
+
 @pytest.mark.parametrize("point_weight", [1e-3, 1e-5])
 def test_inner_solve_reaches_the_least_squares_minimum(point_weight):
     # Point-to-plane rows with a small point-to-point weight: each vertex is stiff along the
@@ -71,15 +85,8 @@ def test_packing_the_terms_compiles_nothing(caplog):
     import jax
 
     load_solver()
-    mesh = trimesh.creation.icosphere(subdivisions=1)
-    surf = loopdiff.LoopSurface(np.asarray(mesh.faces))
-    rng = np.random.default_rng(5)
-    x = torch.from_numpy(np.asarray(mesh.vertices) * [1.0, 0.8, 0.6])
-    # A point count no other test uses, so that no buffer of these shapes was ever compiled.
-    pts = surf(x, torch.from_numpy(rng.integers(80, size=517)), torch.full((517, 2), 0.3))
-    pts = pts.numpy() + 0.01 * rng.standard_normal((517, 3))
-    foot = foot_points(surf, x, torch.from_numpy(pts))
-    terms = build_terms(surf, x, pts, foot, FitWeights(), 2.0, smooth_rows=thin_plate_rows(surf))
+    _, _, terms = _sphere_terms(5)
+    jax.clear_caches()  # so that a conversion compiled by an earlier test would compile again
     jax.config.update("jax_log_compiles", True)
     try:
         with caplog.at_level("DEBUG", logger="jax"):
@@ -93,14 +100,7 @@ def test_packing_the_terms_compiles_nothing(caplog):
 
 def test_block_jacobi_whitens_the_diagonal_blocks_of_the_normal_matrix():
     # M_v = the 3×3 diagonal blocks of JᵀJ, from the dense Jacobian; root = M^½, inverse = M^-½.
-    mesh = trimesh.creation.icosphere(subdivisions=1)
-    rng = np.random.default_rng(5)
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    surf = loopdiff.LoopSurface(f)
-    x = torch.from_numpy(v + 0.05 * rng.standard_normal(v.shape))
-    pts = v[rng.integers(len(v), size=300)] * 1.1 + 0.02 * rng.standard_normal((300, 3))
-    foot = foot_points(surf, x, torch.from_numpy(pts))
-    terms = build_terms(surf, x, pts, foot, FitWeights(), 2.0, smooth_rows=thin_plate_rows(surf))
+    v, _, terms = _sphere_terms(5)
     jac, _ = _dense(terms, len(v))
     normal = jac.T @ jac
     blocks = np.stack([normal[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] for i in range(len(v))])
@@ -158,14 +158,7 @@ def test_exported_solve_is_written_once_and_loaded_after(monkeypatch, tmp_path):
 
     import fitting.lm as lm
 
-    mesh = trimesh.creation.icosphere(subdivisions=1)
-    rng = np.random.default_rng(8)
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    surf = loopdiff.LoopSurface(f)
-    x = torch.from_numpy(v + 0.05 * rng.standard_normal(v.shape))
-    pts = v[rng.integers(len(v), size=300)] * 1.1 + 0.02 * rng.standard_normal((300, 3))
-    foot = foot_points(surf, x, torch.from_numpy(pts))
-    terms = build_terms(surf, x, pts, foot, FitWeights(), 2.0, smooth_rows=thin_plate_rows(surf))
+    _, x, terms = _sphere_terms(8)
 
     monkeypatch.setattr(lm, "_SOLVES", {})
     monkeypatch.setenv(lm.CACHE_ENV, "off")
