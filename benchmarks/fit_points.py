@@ -395,8 +395,8 @@ def main() -> None:
             return _run_case("method", {**spec, **change})
 
         # Gauss-Newton first with a compilation cache of its own, empty: it compiles its solve
-        # as the first fit of this size on a machine does.  The second pair's run loads the
-        # solve that the protocol's 2,000-face fit compiled (the run's cache), as later fits do.
+        # as the first fit of this size on a machine does.  The pairs below load the solve
+        # that the protocol's 2,000-face fit compiled (the run's cache), as later fits do.
         methods = {}
         for m in plan:
             cold = os.path.join(tmp, "empty-cache") if m == "lm" else None

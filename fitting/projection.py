@@ -37,6 +37,8 @@ __all__ = ["FootPoints", "foot_points", "seed_map"]
 # Parameters of the point at fraction s along edge k of a face (edge k runs c_k -> c_{k+1}).
 _EDGE_START = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
 _EDGE_DIR = torch.tensor([[1.0, 0.0], [-1.0, 1.0], [0.0, -1.0]], dtype=torch.float64)
+#: Default tessellation level of the foot points' seeds (``4**level`` per face).
+SEED_LEVEL = 3
 #: What a Gauss–Newton round needs at a point.
 _FIRST = ("position", "du", "dv")
 
@@ -72,7 +74,7 @@ def foot_points(
     points: torch.Tensor,
     *,
     previous: FootPoints | None = None,
-    seed_level: int = 3,
+    seed_level: int = SEED_LEVEL,
     iterations: int = 16,
     tolerance: float = 1e-9,
     chunk: int = 1 << 17,
@@ -286,17 +288,17 @@ def _seed_samples(
     return samples, seed_face, seed_uv
 
 
-def seed_map(surf: LoopSurface, level: int = 3) -> sp.csr_matrix | None:
+def seed_map(surf: LoopSurface, level: int = SEED_LEVEL) -> sp.csr_matrix | None:
     """The sparse map (seeds × vertices) from control points to the limit positions of the
     tessellation seeds of :func:`foot_points` (``seed_level``), built on first use and kept
     with the surface; None where there would be more than ``_SEED_CACHE_LIMIT`` seeds (they
     are evaluated instead).  A fit builds it with the surface's other tables before its clock
     starts (bunny scan, 2,000 faces: 0.3 s)."""
-    seed_face, seed_uv = _seed_parameters(surf, level)
-    if len(seed_face) > _SEED_CACHE_LIMIT:
+    if surf.num_faces * 4**level > _SEED_CACHE_LIMIT:
         return None
     maps = _SEED_MAPS.setdefault(surf, {})
     if level not in maps:
+        seed_face, seed_uv = _seed_parameters(surf, level)
         maps[level] = surf.basis_map(torch.from_numpy(seed_face), torch.from_numpy(seed_uv)).matrix
     return maps[level]
 
