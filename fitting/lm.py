@@ -316,24 +316,24 @@ def solve_lm(
     config = (method, rtol, atol, 1 if method == "gn" else max_steps, lsmr_steps, lsmr_tol)
     args = (packed, diag, jax.device_put(inverse_root))
     y0 = jax.device_put(np.einsum("vij,vj->vi", root, vertices))
-    y, steps, code = _run_solve(config, y0, args)
+    y, steps, code, loss = _run_solve(config, y0, args)
     x = np.einsum("vij,vj->vi", inverse_root, np.asarray(y))[:num_vertices]
-    # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s).
-    import torch
-
-    loss = float(terms.torch_loss(torch.from_numpy(x)))
     return LMResult(
         vertices=x,
         result=("successful", "max_steps_reached", "failed")[int(code)],
         steps=int(steps),
-        loss=loss,
+        loss=float(loss),
         blocks=layout,
     )
 
 
-def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
-    """The optimistix solve: ``(y, steps, result code)`` from ``y0`` (``config``: method,
-    rtol, atol, steps, LSMR steps and tolerance; see :func:`solve_lm`)."""
+def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any, Any]:
+    """The optimistix solve: ``(y, steps, result code, loss at y)`` from ``y0`` (``config``:
+    method, rtol, atol, steps, LSMR steps and tolerance; see :func:`solve_lm`).
+
+    The loss is one more residual evaluation inside the compiled program (~2 ms at 2,000
+    faces); recomputed in torch after the solve it took ~11 ms, building torch's row layout
+    of the terms first."""
     _, jnp, lx, optx = _jax()
     method, rtol, atol, steps, lsmr_steps, lsmr_tol = config
     linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
@@ -349,14 +349,15 @@ def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
         0,
         jnp.where(sol.result == optx.RESULTS.nonlinear_max_steps_reached, 1, 2),
     )
-    return y, sol.stats["num_steps"], code
+    loss = jnp.sum(_scaled_residual(y, args) ** 2)
+    return y, sol.stats["num_steps"], code, loss
 
 
 #: Solves of this process, by :func:`_export_key`: the exported program, compiled.
 _SOLVES: dict[str, Any] = {}
 
 
-def _run_solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
+def _run_solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any, Any]:
     """:func:`_solve`, traced once per machine for each configuration and shapes.
 
     JAX's persistent cache keeps the compiled program, but a new process still traces and

@@ -192,28 +192,24 @@ def robust_weights(
     return 1.0 / (1.0 + (distance / c) ** 2) ** 2  # Geman-McClure
 
 
-def _ell(w: torch.Tensor, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of a torch sparse COO matrix as padded (index, value) arrays of ``width`` columns
-    (default: the longest row, rounded up to a multiple of 4)."""
-    w = w.coalesce()
-    rows, cols = w.indices().numpy()
-    vals = w.values().numpy()
+def _ell(w: sp.csr_matrix, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of a CSR matrix (:meth:`LoopSurface.basis_csr`) as padded ``(index, value)``
+    arrays of ``width`` columns (default: the longest row, rounded up to a multiple of 4);
+    padding has index 0 and value 0."""
     n = w.shape[0]
-    counts = np.bincount(rows, minlength=n)
+    counts = np.diff(w.indptr)
     k = int(counts.max()) if counts.size else 1
     k = -(-k // 4) * 4  # round up: fewer distinct shapes for compiled solvers
     if width is not None:
         if width < k:
             raise ValueError(f"row of {k} entries does not fit width {width}")
         k = width
-    order = np.argsort(rows, kind="stable")
-    rows, cols, vals = rows[order], cols[order], vals[order]
-    start = np.r_[0, np.cumsum(counts)[:-1]]
-    slot = np.arange(rows.size) - start[rows]
+    rows = np.repeat(np.arange(n), counts)
+    slot = np.arange(w.nnz) - w.indptr[rows]
     index = np.zeros((n, k), dtype=np.int64)
     value = np.zeros((n, k))
-    index[rows, slot] = cols
-    value[rows, slot] = vals
+    index[rows, slot] = w.indices
+    value[rows, slot] = w.data
     return index, value
 
 
@@ -228,7 +224,7 @@ def thin_plate_rows(surf: LoopSurface, level: int = 1) -> dict[str, np.ndarray]:
     f_t, uv_t = torch.from_numpy(face), torch.from_numpy(uv)
     blocks = []
     for name, scale in (("duu", 1.0), ("duv", np.sqrt(2.0)), ("dvv", 1.0)):
-        index, value = _ell(surf.basis(f_t, uv_t, derivative=name))
+        index, value = _ell(surf.basis_csr(f_t, uv_t, derivative=name))
         blocks.append((index, value * scale))
     k = max(b[0].shape[1] for b in blocks)
     index = np.concatenate([np.pad(b[0], ((0, 0), (0, k - b[0].shape[1]))) for b in blocks])
@@ -245,8 +241,10 @@ def laplacian_rows(surf: LoopSurface) -> dict[str, np.ndarray]:
         (np.repeat(-1.0 / np.maximum(n, 1), n), (rows, topo.ring)),
         shape=(topo.num_vertices, topo.num_vertices),
     ) + sp.identity(topo.num_vertices)
-    coo = torch.sparse_coo_tensor(np.stack(m.tocoo().coords), m.tocoo().data, size=m.shape)
-    index, value = _ell(coo)
+    m = m.tocsr()
+    m.sum_duplicates()
+    m.sort_indices()
+    index, value = _ell(m)
     return {"index": index, "value": value, "target": np.zeros((len(index), 3))}
 
 
@@ -304,8 +302,8 @@ def basis_width(surf: LoopSurface) -> int:
     leaf patch, at its centre), rounded up to a multiple of 4: a fixed padded width keeps the
     shapes of compiled solvers constant across outer iterations."""
     face, uv = surf.layout.leaf_probes()
-    w = surf.basis(torch.from_numpy(face), torch.from_numpy(uv))
-    counts = np.bincount(w.coalesce().indices()[0].numpy(), minlength=len(face))
+    w = surf.basis_csr(torch.from_numpy(face), torch.from_numpy(uv))
+    counts = np.diff(w.indptr)
     return -(-int(counts.max()) // 4) * 4 + 4  # a margin: rows vary a little inside a patch
 
 
@@ -327,7 +325,7 @@ def build_terms(
     n = len(points)
     dist = foot.distance.numpy()
     rob = robust_weights(dist, weights.robust, weights.robust_scale, weights.robust_floor * diag)
-    index, value = _ell(surf.basis(foot.face, foot.uv), width)
+    index, value = _ell(surf.basis_csr(foot.face, foot.uv), width)
     terms = []
     if weights.tangent:
         terms.append(
@@ -345,7 +343,9 @@ def build_terms(
         )
     if weights.two_sided and samples is not None and data_tree is not None:
         s_face, s_uv = samples
-        s_index, s_value = _ell(surf.basis(torch.from_numpy(s_face), torch.from_numpy(s_uv)), width)
+        s_index, s_value = _ell(
+            surf.basis_csr(torch.from_numpy(s_face), torch.from_numpy(s_uv)), width
+        )
         pos = surf(vertices.detach(), torch.from_numpy(s_face), torch.from_numpy(s_uv)).numpy()
         d, nearest = data_tree.query(pos, workers=-1)
         # Robust with the *data* distance scale: where the scan has a hole the nearest point is

@@ -210,6 +210,9 @@ def test_basis_applied_to_vertices_equals_evaluation(name):
     for field in ["position", "du", "dv", "duu", "duv", "dvv"]:
         w = surf.basis(face, uv, derivative=field)
         assert torch.allclose(w @ x, getattr(res, field), atol=1e-12, rtol=1e-12)
+        csr = surf.basis_csr(face, uv, derivative=field)
+        got = torch.from_numpy(csr @ v)
+        assert torch.allclose(got, getattr(res, field), atol=1e-12, rtol=1e-12)
 
 
 def test_affine_map_of_vertices_maps_the_surface():

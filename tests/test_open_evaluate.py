@@ -891,6 +891,11 @@ def test_basis_times_vertices_equals_evaluation(name):
         got = torch.sparse.mm(w, x)
         want = getattr(res, field)
         assert (got - want).abs().max() <= 1e-12 * max(1.0, want.abs().max().item()), field
+        # The SciPy assembly (virtual vertices folded by a CSR product) gives the same map.
+        csr = surface(name).basis_csr(torch.from_numpy(face), torch.from_numpy(uv), field)
+        assert csr.has_sorted_indices and csr.shape == (100, len(v))
+        got = torch.from_numpy(csr @ v)
+        assert (got - want).abs().max() <= 1e-12 * max(1.0, want.abs().max().item()), field
 
 
 @pytest.mark.parametrize("name", CASES)
