@@ -19,6 +19,7 @@ from a checkpoint.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import io
 import json
 import os
@@ -28,6 +29,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -53,6 +55,14 @@ METHODS = ("lm", "adam", "lbfgs")
 #: (fewer rounds), and a Gauss–Newton fit's every-10th-point RMS per iteration was the same to
 #: 3–4 digits.
 _FOOT_TOLERANCE = 1e-5
+#: Foot-point rounds at most: from tessellation seeds (the first control mesh, the final
+#: metrics) and warm-started from the previous mesh's foot points.  In a Gauss–Newton fit of
+#: the bunny scan (2,000 faces, 30k points) 6 warm rounds left 82–159 points moving; their up
+#: to 10 more rounds took 16–37 ms of each 0.16–0.24 s warm start.  Points stopped there go on
+#: from where they are in the next iteration, and a resumed fit starts from the checkpoint's
+#: foot points, so it takes the same steps.
+_FOOT_ROUNDS = 16
+_WARM_ROUNDS = 6
 #: Warn when more than this fraction of the points are isolated (each single range scan of the
 #: bunny has 0–5 isolated stray returns, at most 0.02 %, which need no warning).
 _SPARSE_WARNING = 0.01
@@ -257,6 +267,7 @@ def fit_points(
     start_iter = 0
     sharp: tuple[np.ndarray, np.ndarray] | None = None
     saved_state: dict[str, np.ndarray] = {}
+    ck = None
     if resume is not None:
         ck = np.load(resume)
         v0, f0 = ck["vertices"], ck["faces"]
@@ -285,6 +296,10 @@ def fit_points(
     subset = _fit_subset(pts[~stray], _subset_size(sample, len(f0)), seed)
     sub_t = torch.from_numpy(subset)
     tree = cKDTree(subset)
+    # The foot points of the checkpoint's mesh, where they are of this subset: the resumed fit
+    # then takes the steps the uninterrupted one took (warm-started foot points stop short of
+    # where a cold start, from tessellation seeds, would converge; see _WARM_ROUNDS).
+    restored = None if ck is None else _restored_foot(ck, subset)
     detected: SharpFeatures | None = None
     if resume is None:
         sharp, detected = _creases(
@@ -313,7 +328,7 @@ def fit_points(
     t_x = history[-1]["seconds"] if history else 0.0  # when the current x was produced
     status = "iterations"
     foot: FootPoints | None = None
-    best = (np.inf, x.detach().numpy().copy())
+    best: tuple[float, np.ndarray, FootPoints | None] = (np.inf, x.detach().numpy().copy(), None)
     loss = float("nan")
     layout: tuple = ()  # of the compiled solve, kept between solves (fitting.lm.pack_terms)
     bar = _progress(max(limit - start_iter, 0), progress)
@@ -321,11 +336,17 @@ def fit_points(
     try:
         while True:
             # Measure the current control mesh; its foot points also drive the next solve.
-            foot = foot_points(surf, x, sub_t, previous=foot, tolerance=_FOOT_TOLERANCE)
+            if restored is not None:
+                foot, restored = restored, None
+            else:
+                rounds = _FOOT_ROUNDS if foot is None else _WARM_ROUNDS
+                foot = foot_points(
+                    surf, x, sub_t, previous=foot, iterations=rounds, tolerance=_FOOT_TOLERANCE
+                )
             d = foot.distance.numpy()
             rms = float(np.sqrt(np.mean(d**2)) / diag)
             if rms < best[0]:
-                best = (rms, x.detach().numpy().copy())
+                best = (rms, x.detach().numpy().copy(), foot)
             if it > start_iter or not history:
                 # One entry per control mesh: after `iteration` solves, produced at `seconds`.
                 history.append(
@@ -344,7 +365,13 @@ def fit_points(
                     bar.update(1)
                 if outdir is not None:
                     _checkpoint(
-                        Path(outdir), best[1], f0, history, sharp, _optimizer_state(optimizer)
+                        Path(outdir),
+                        best[1],
+                        f0,
+                        history,
+                        sharp,
+                        _optimizer_state(optimizer),
+                        foot=(subset, best[2]),
                     )
                 if callback is not None and callback(dict(history[-1]), x.detach().numpy().copy()):
                     status = "stopped"
@@ -431,7 +458,15 @@ def fit_points(
         creases=sharp,
     )
     if outdir is not None:
-        _checkpoint(Path(outdir), x_best, f0, history, sharp, _optimizer_state(optimizer))
+        _checkpoint(
+            Path(outdir),
+            x_best,
+            f0,
+            history,
+            sharp,
+            _optimizer_state(optimizer),
+            foot=(subset, best[2]),
+        )
         if write_outputs:
             from .outputs import save_fit
 
@@ -802,14 +837,18 @@ def _checkpoint(
     history: list[dict[str, float]],
     creases: tuple[np.ndarray, np.ndarray] | None = None,
     optimizer_state: dict[str, np.ndarray] | None = None,
+    foot: tuple[np.ndarray, FootPoints | None] | None = None,
 ) -> None:
-    """``checkpoint.npz`` (vertices, faces, history, creases and optimizer state if any)
-    written atomically."""
+    """``checkpoint.npz`` (vertices, faces, history, creases, optimizer state and the fit
+    subset's foot points on these vertices, ``(subset, foot points)``, if any) written
+    atomically."""
     outdir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".npz", dir=outdir)
     os.close(fd)
     extra = {} if creases is None else {"crease_edges": creases[0], "crease_sharpness": creases[1]}
     extra.update(optimizer_state or {})
+    if foot is not None and foot[1] is not None:
+        extra.update(_foot_arrays(*foot))
     try:
         np.savez(tmp, vertices=vertices, faces=faces, history=json.dumps(history), **extra)
         os.replace(tmp, outdir / "checkpoint.npz")
@@ -817,3 +856,28 @@ def _checkpoint(
         if os.path.exists(tmp):
             os.unlink(tmp)
     loopdiff.save_mesh(loopdiff.to_trimesh(vertices, faces), outdir / "control.obj")
+
+
+_FOOT_FIELDS = ("face", "uv", "position", "normal", "distance", "converged")
+
+
+def _subset_digest(subset: np.ndarray) -> str:
+    """SHA-256 of the fit subset: the checkpoint's foot points belong to these points only."""
+    return hashlib.sha256(np.ascontiguousarray(subset, dtype=np.float64).tobytes()).hexdigest()
+
+
+def _foot_arrays(subset: np.ndarray, foot: FootPoints) -> dict[str, np.ndarray]:
+    """A checkpoint's ``foot_*`` arrays: the foot points and the digest of their points."""
+    arrays = {f"foot_{k}": getattr(foot, k).numpy() for k in _FOOT_FIELDS}
+    arrays["foot_points_sha256"] = np.asarray(_subset_digest(subset))
+    return arrays
+
+
+def _restored_foot(ck: Any, subset: np.ndarray) -> FootPoints | None:
+    """The checkpoint's foot points (:func:`_foot_arrays`), or None where it has none or
+    they belong to other points (another ``sample``, ``seed`` or data)."""
+    if "foot_points_sha256" not in ck.files:
+        return None
+    if str(ck["foot_points_sha256"]) != _subset_digest(subset):
+        return None
+    return FootPoints(**{k: torch.from_numpy(ck[f"foot_{k}"]) for k in _FOOT_FIELDS})

@@ -122,24 +122,32 @@ def test_interrupt_keeps_the_best_mesh_and_resume_continues(truth, tmp_path, mon
 
 @pytest.mark.parametrize("method", ["lm", "adam", "lbfgs"])
 def test_resume_continues_the_same_fit(truth, tmp_path, method):
-    # Two iterations, then resumed to four: the same meshes as four in one go (Adam's moments
-    # and L-BFGS's history travel in the checkpoint; Adam restarted from zero moments threw the
-    # resumed fit back).
+    # Two iterations, then resumed to four: the same meshes as four in one go (Adam's moments,
+    # L-BFGS's history and the subset's foot points travel in the checkpoint; Adam restarted
+    # from zero moments threw the resumed fit back, and foot points restarted from tessellation
+    # seeds left it ~1e-5 away).
     _, f, pts, start, _, _ = truth
     kw = {"init": (start, f), "sample": 800, "method": method, "tolerance": 0.0}
     fitting.fit_points(pts, iterations=2, outdir=tmp_path, **kw)
+    saved = np.load(tmp_path / "checkpoint.npz")
     key = {"lm": None, "adam": "adam_exp_avg", "lbfgs": "lbfgs_state"}[method]
     if key is not None:
-        assert key in np.load(tmp_path / "checkpoint.npz").files
+        assert key in saved.files
+    assert saved["foot_face"].shape == (800,) and saved["foot_uv"].shape == (800, 2)
     resumed = fitting.fit_points(
         pts, iterations=4, resume=tmp_path / "checkpoint.npz", **{**kw, "init": None}
     )
     direct = fitting.fit_points(pts, iterations=4, **kw)
     assert [h["iteration"] for h in resumed.history] == [0, 1, 2, 3, 4]
     np.testing.assert_allclose(
-        [h["rms"] for h in resumed.history], [h["rms"] for h in direct.history], rtol=1e-6
+        [h["rms"] for h in resumed.history], [h["rms"] for h in direct.history], rtol=1e-12
     )
-    np.testing.assert_allclose(resumed.vertices, direct.vertices, atol=1e-6)  # LSMR-level
+    np.testing.assert_allclose(resumed.vertices, direct.vertices, rtol=0, atol=1e-12)
+    # They belong to the subset they were found for: another one (another seed) starts its
+    # foot points from tessellation seeds.
+    subset = points_module._fit_subset(pts, 800, 0)
+    assert points_module._restored_foot(saved, subset) is not None
+    assert points_module._restored_foot(saved, points_module._fit_subset(pts, 800, 1)) is None
 
 
 def test_seed_makes_runs_reproducible(truth):
@@ -497,7 +505,11 @@ def test_resume_keeps_the_creases(cube, tmp_path):
     assert np.isinf(written[:, 2]).all()
     resumed = fitting.fit_points(pts, iterations=4, sample=None, resume=tmp_path / "checkpoint.npz")
     assert resumed.metrics["creases"] == 24
-    assert resumed.metrics["rms"] <= first.metrics["rms"] * 1.001
+    # The fit it continues, in one go: the checkpoint's foot points take the resumed fit on
+    # from where the first one stopped (foot points started again from tessellation seeds and
+    # their rivals had found others for some points: a different fit).
+    direct = fitting.fit_points(pts, init=(v, f), iterations=4, sample=None, creases=30.0)
+    assert resumed.metrics["rms"] == pytest.approx(direct.metrics["rms"], rel=1e-9)
 
 
 @pytest.mark.parametrize(
