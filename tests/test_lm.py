@@ -76,8 +76,7 @@ def test_inner_solve_reaches_the_least_squares_minimum(point_weight):
     # earlier scalar scaling stopped 7e-5 and 5e-4 above it for these two weights).
     sol = solve_lm(terms, x.numpy())
     assert best <= sol.loss <= best * (1 + 1e-5)
-    # The loss the solve reports (its JAX residual, padding rows included) is the torch
-    # objective's at the vertices it returns.
+    # The loss the solve reports is the objective's at the vertices it returns.
     at_solution = float(terms.torch_loss(torch.from_numpy(sol.vertices)))
     assert sol.loss == pytest.approx(at_solution, rel=1e-9)
 
