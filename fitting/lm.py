@@ -346,26 +346,25 @@ def solve_lm(
     config = (method, rtol, atol, 1 if method == "gn" else max_steps, lsmr_steps, lsmr_tol)
     args = (packed, diag, jax.device_put(inverse_root))
     y0 = jax.device_put(np.einsum("vij,vj->vi", root, vertices))
-    y, steps, code = _run_solve(config, y0, args)
+    y, steps, code, loss = _run_solve(config, y0, args)
     x = np.einsum("vij,vj->vi", inverse_root, np.asarray(y))[:num_vertices]
-    # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s), and
-    # inside the compiled solve it made the solve 0.05 s slower (0.22 s instead of 0.17 s per
-    # outer iteration, bunny scan, 2,000 faces), against 0.01 s here.
-    import torch
-
-    loss = float(terms.torch_loss(torch.from_numpy(x)))
     return LMResult(
         vertices=x,
         result=("successful", "max_steps_reached", "failed")[int(code)],
         steps=int(steps),
-        loss=loss,
+        loss=float(loss),
         blocks=layout,
     )
 
 
-def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
-    """The optimistix solve: ``(y, steps, result code)`` from ``y0`` (``config``: method,
-    rtol, atol, steps, LSMR steps and tolerance; see :func:`solve_lm`)."""
+def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any, Any]:
+    """The optimistix solve: ``(y, steps, result code, loss at y)`` from ``y0`` (``config``:
+    method, rtol, atol, steps, LSMR steps and tolerance; see :func:`solve_lm`).
+
+    The loss is one more residual evaluation inside the compiled program: alternating 15
+    solves with and without it (bunny scan, 2,000 faces), their medians were within this VM's
+    noise (< 10 ms apart), where the torch objective after the solve took 40 ms (it builds its
+    own row layout of the new terms first)."""
     _, jnp, lx, optx = _jax()
     method, rtol, atol, steps, lsmr_steps, lsmr_tol = config
     linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
@@ -381,14 +380,15 @@ def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
         0,
         jnp.where(sol.result == optx.RESULTS.nonlinear_max_steps_reached, 1, 2),
     )
-    return y, sol.stats["num_steps"], code
+    loss = jnp.sum(_scaled_residual(y, args) ** 2)
+    return y, sol.stats["num_steps"], code, loss
 
 
 #: Solves of this process, by :func:`_export_key`: the exported program, compiled.
 _SOLVES: dict[str, Any] = {}
 
 
-def _run_solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
+def _run_solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any, Any]:
     """:func:`_solve`, traced once per machine for each configuration and shapes.
 
     JAX's persistent cache keeps the compiled program, but a new process still traces and
