@@ -299,7 +299,8 @@ def fit_points(
     # The foot points of the checkpoint's mesh, where they are of this subset: the resumed fit
     # then takes the steps the uninterrupted one took (warm-started foot points stop short of
     # where a cold start, from tessellation seeds, would converge; see _WARM_ROUNDS).
-    restored = None if ck is None else _restored_foot(ck, subset)
+    digest = _subset_digest(subset)
+    restored = None if ck is None else _restored_foot(ck, digest)
     detected: SharpFeatures | None = None
     if resume is None:
         sharp, detected = _creases(
@@ -371,7 +372,7 @@ def fit_points(
                         history,
                         sharp,
                         _optimizer_state(optimizer),
-                        foot=(subset, best[2]),
+                        foot=(digest, best[2]),
                     )
                 if callback is not None and callback(dict(history[-1]), x.detach().numpy().copy()):
                     status = "stopped"
@@ -465,7 +466,7 @@ def fit_points(
             history,
             sharp,
             _optimizer_state(optimizer),
-            foot=(subset, best[2]),
+            foot=(digest, best[2]),
         )
         if write_outputs:
             from .outputs import save_fit
@@ -837,10 +838,10 @@ def _checkpoint(
     history: list[dict[str, float]],
     creases: tuple[np.ndarray, np.ndarray] | None = None,
     optimizer_state: dict[str, np.ndarray] | None = None,
-    foot: tuple[np.ndarray, FootPoints | None] | None = None,
+    foot: tuple[str, FootPoints | None] | None = None,
 ) -> None:
     """``checkpoint.npz`` (vertices, faces, history, creases, optimizer state and the fit
-    subset's foot points on these vertices, ``(subset, foot points)``, if any) written
+    subset's foot points on these vertices, ``(subset digest, foot points)``, if any) written
     atomically."""
     outdir.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".npz", dir=outdir)
@@ -866,18 +867,20 @@ def _subset_digest(subset: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(subset, dtype=np.float64).tobytes()).hexdigest()
 
 
-def _foot_arrays(subset: np.ndarray, foot: FootPoints) -> dict[str, np.ndarray]:
-    """A checkpoint's ``foot_*`` arrays: the foot points and the digest of their points."""
+def _foot_arrays(digest: str, foot: FootPoints) -> dict[str, np.ndarray]:
+    """A checkpoint's ``foot_*`` arrays: the foot points and the digest of their points
+    (:func:`_subset_digest`)."""
     arrays = {f"foot_{k}": getattr(foot, k).numpy() for k in _FOOT_FIELDS}
-    arrays["foot_points_sha256"] = np.asarray(_subset_digest(subset))
+    arrays["foot_points_sha256"] = np.asarray(digest)
     return arrays
 
 
-def _restored_foot(ck: Any, subset: np.ndarray) -> FootPoints | None:
+def _restored_foot(ck: Any, digest: str) -> FootPoints | None:
     """The checkpoint's foot points (:func:`_foot_arrays`), or None where it has none or
-    they belong to other points (another ``sample``, ``seed`` or data)."""
+    they belong to other points than those of ``digest`` (another ``sample``, ``seed`` or
+    data)."""
     if "foot_points_sha256" not in ck.files:
         return None
-    if str(ck["foot_points_sha256"]) != _subset_digest(subset):
+    if str(ck["foot_points_sha256"]) != digest:
         return None
     return FootPoints(**{k: torch.from_numpy(ck[f"foot_{k}"]) for k in _FOOT_FIELDS})

@@ -143,11 +143,14 @@ def test_resume_continues_the_same_fit(truth, tmp_path, method):
         [h["rms"] for h in resumed.history], [h["rms"] for h in direct.history], rtol=1e-12
     )
     np.testing.assert_allclose(resumed.vertices, direct.vertices, rtol=0, atol=1e-12)
+
     # They belong to the subset they were found for: another one (another seed) starts its
     # foot points from tessellation seeds.
-    subset = points_module._fit_subset(pts, 800, 0)
-    assert points_module._restored_foot(saved, subset) is not None
-    assert points_module._restored_foot(saved, points_module._fit_subset(pts, 800, 1)) is None
+    def digest(seed):
+        return points_module._subset_digest(points_module._fit_subset(pts, 800, seed))
+
+    assert points_module._restored_foot(saved, digest(0)) is not None
+    assert points_module._restored_foot(saved, digest(1)) is None
 
 
 def test_seed_makes_runs_reproducible(truth):
