@@ -55,14 +55,6 @@ METHODS = ("lm", "adam", "lbfgs")
 #: (fewer rounds), and a Gauss–Newton fit's every-10th-point RMS per iteration was the same to
 #: 3–4 digits.
 _FOOT_TOLERANCE = 1e-5
-#: Foot-point rounds at most: from tessellation seeds (the first control mesh, the final
-#: metrics) and warm-started from the previous mesh's foot points.  In a Gauss–Newton fit of
-#: the bunny scan (2,000 faces, 30k points) 6 warm rounds left 82–159 points moving; their up
-#: to 10 more rounds took 16–37 ms of each 0.16–0.24 s warm start.  Points stopped there go on
-#: from where they are in the next iteration, and a resumed fit starts from the checkpoint's
-#: foot points, so it takes the same steps.
-_FOOT_ROUNDS = 16
-_WARM_ROUNDS = 6
 #: Warn when more than this fraction of the points are isolated (each single range scan of the
 #: bunny has 0–5 isolated stray returns, at most 0.02 %, which need no warning).
 _SPARSE_WARNING = 0.01
@@ -297,8 +289,9 @@ def fit_points(
     sub_t = torch.from_numpy(subset)
     tree = cKDTree(subset)
     # The foot points of the checkpoint's mesh, where they are of this subset: the resumed fit
-    # then takes the steps the uninterrupted one took (warm-started foot points stop short of
-    # where a cold start, from tessellation seeds, would converge; see _WARM_ROUNDS).
+    # then takes the steps the uninterrupted one took.  Recomputed from tessellation seeds (and
+    # their rivals on other sheets) they come out a little different, and near creases and
+    # open boundaries some points end on other sheets: a different fit.
     digest = _subset_digest(subset)
     restored = None if ck is None else _restored_foot(ck, digest)
     detected: SharpFeatures | None = None
@@ -340,10 +333,7 @@ def fit_points(
             if restored is not None:
                 foot, restored = restored, None
             else:
-                rounds = _FOOT_ROUNDS if foot is None else _WARM_ROUNDS
-                foot = foot_points(
-                    surf, x, sub_t, previous=foot, iterations=rounds, tolerance=_FOOT_TOLERANCE
-                )
+                foot = foot_points(surf, x, sub_t, previous=foot, tolerance=_FOOT_TOLERANCE)
             d = foot.distance.numpy()
             rms = float(np.sqrt(np.mean(d**2)) / diag)
             if rms < best[0]:
