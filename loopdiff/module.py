@@ -295,7 +295,9 @@ class LoopSurface(nn.Module):
     ) -> sp.csr_matrix:
         """:meth:`basis` as a SciPy CSR matrix ``(P, V)`` in float64, assembled on the CPU.
 
-        The same entries as :meth:`basis` (column indices sorted within each row), built with
+        The same map as :meth:`basis` (column indices sorted within each row; weights that
+        come out exactly zero, as second derivatives do at some parameters, may be missing
+        from its pattern where :meth:`basis` keeps them), built with
         SciPy's COO → CSR conversion and one CSR product for the virtual vertices instead of
         torch's sparse sort and product: about 2/3 of :meth:`basis`' time (30k points on a
         2,000-face mesh of the bunny: 64 ms against 96 ms, medians of 10).  For code that wants
