@@ -16,6 +16,7 @@ Block counts are padded, and kept from one solve to the next where the rows fit
 from __future__ import annotations
 
 import os
+import weakref
 from dataclasses import dataclass
 from functools import cache, partial
 from pathlib import Path
@@ -200,18 +201,11 @@ def pack_terms(
     for k, group in enumerate(terms.groups()):
         index, value = group[0]["index"], group[0]["value"]
         widths = (*(w for w in BUCKET_WIDTHS if w < index.shape[1]), index.shape[1])
+        previous = None
         if k < len(layout) and tuple(w for w, _ in layout[k][1]) == widths:
-            p, counts = layout[k][0], dict(layout[k][1])
-            rows = block_rows(index, value, p)
-        else:
-            rows = block_rows(index, value, _ROWS_PER_BLOCK)
-            p, counts = rows.value.shape[1], {}
-        buckets = []
-        for w, b in zip(widths, rows.split(widths), strict=True):
-            total = counts.get(w, -1)
-            buckets.append(b.padded(total if total >= b.num_blocks else _headroom(b.num_blocks)))
-        used.append((p, tuple((w, b.num_blocks) for w, b in zip(widths, buckets, strict=True))))
-        order = np.concatenate([b.row for b in buckets])  # (B, P), -1 in padded rows
+            previous = layout[k]
+        rows, entry, order = _grouped_rows(index, value, widths, previous)
+        used.append(entry)
         parts = []
         for t in group:
             part = {
@@ -221,15 +215,51 @@ def pack_terms(
             if "normal" in t:
                 part["normal"] = put(take_rows(order, t["normal"]))
             parts.append(part)
-        packed.append(
-            {
-                "support": [put(b.support) for b in buckets],
-                "value": [put(b.value) for b in buckets],
-                "value_t": [put(b.value.transpose(0, 2, 1).copy()) for b in buckets],
-                "parts": parts,
-            }
-        )
+        packed.append({**rows, "parts": parts})
     return packed, tuple(used)
+
+
+#: The blocked rows of the last few groups (:func:`_grouped_rows`), by the identity of their
+#: ``index`` and ``value`` arrays: a fit passes the same thin-plate rows to every solve.
+_GROUPED: dict[tuple, tuple[Any, Any, dict[str, list[Any]], Layout, np.ndarray]] = {}
+
+
+def _grouped_rows(
+    index: np.ndarray, value: np.ndarray, widths: tuple[int, ...], previous: Layout | None
+) -> tuple[dict[str, list[Any]], Layout, np.ndarray]:
+    """One group's rows for :func:`_residual`, blocked and bucketed (:func:`pack_terms`): the
+    per-bucket ``support``, ``value`` and ``value_t`` device arrays, the group's layout and its
+    block-row order ``(B, P)`` (-1 in padded rows).  ``previous`` is the layout to keep.
+
+    Rows that a solve of this process blocked already (the same arrays; a fit's thin-plate rows
+    never change) are not blocked again: 10–15 ms of every solve at 2,000 faces."""
+    from jax import device_put as put
+
+    key = (id(index), id(value), widths, previous)
+    hit = _GROUPED.get(key)
+    if hit is not None and hit[0]() is index and hit[1]() is value:
+        return hit[2], hit[3], hit[4]
+    if previous is not None:
+        p, counts = previous[0], dict(previous[1])
+        rows = block_rows(index, value, p)
+    else:
+        rows = block_rows(index, value, _ROWS_PER_BLOCK)
+        p, counts = rows.value.shape[1], {}
+    buckets = []
+    for w, b in zip(widths, rows.split(widths), strict=True):
+        total = counts.get(w, -1)
+        buckets.append(b.padded(total if total >= b.num_blocks else _headroom(b.num_blocks)))
+    entry = (p, tuple((w, b.num_blocks) for w, b in zip(widths, buckets, strict=True)))
+    order = np.concatenate([b.row for b in buckets])
+    arrays = {
+        "support": [put(b.support) for b in buckets],
+        "value": [put(b.value) for b in buckets],
+        "value_t": [put(b.value.transpose(0, 2, 1).copy()) for b in buckets],
+    }
+    while len(_GROUPED) >= 4:
+        _GROUPED.pop(next(iter(_GROUPED)))
+    _GROUPED[key] = (weakref.ref(index), weakref.ref(value), arrays, entry, order)
+    return arrays, entry, order
 
 
 #: Rows per block to choose from (:func:`pack_terms`): the foot points of a 2,000-face fit of
@@ -316,26 +346,26 @@ def solve_lm(
     config = (method, rtol, atol, 1 if method == "gn" else max_steps, lsmr_steps, lsmr_tol)
     args = (packed, diag, jax.device_put(inverse_root))
     y0 = jax.device_put(np.einsum("vij,vj->vi", root, vertices))
-    y, steps, code = _run_solve(config, y0, args)
+    y, steps, code, loss = _run_solve(config, y0, args)
     x = np.einsum("vij,vj->vi", inverse_root, np.asarray(y))[:num_vertices]
-    # The loss in torch: eager JAX would compile each of its ~20 small ops once (~1 s), and as
-    # one more output of the exported solve it made the solve 0.1-0.15 s slower in a fit (bunny
-    # scan, 2,000 faces; alternating whole fits with and without it), against ~0.04 s here.
-    import torch
-
-    loss = float(terms.torch_loss(torch.from_numpy(x)))
     return LMResult(
         vertices=x,
         result=("successful", "max_steps_reached", "failed")[int(code)],
         steps=int(steps),
-        loss=loss,
+        loss=float(loss),
         blocks=layout,
     )
 
 
-def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
-    """The optimistix solve: ``(y, steps, result code)`` from ``y0`` (``config``: method,
-    rtol, atol, steps, LSMR steps and tolerance; see :func:`solve_lm`)."""
+def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any, Any]:
+    """The optimistix solve: ``(y, steps, result code, loss at y)`` from ``y0`` (``config``:
+    method, rtol, atol, steps, LSMR steps and tolerance; see :func:`solve_lm`).
+
+    The loss is one more residual evaluation inside the compiled program: alternating 15
+    solves with and without it (bunny scan, 2,000 faces), their medians were within this VM's
+    noise (< 10 ms apart), where the torch objective after the solve took 40 ms (it builds its
+    own row layout of the new terms first).  Alternating whole fits, this and the blocked-rows
+    cache of :func:`pack_terms` took 30-45 ms off each Gauss-Newton iteration."""
     _, jnp, lx, optx = _jax()
     method, rtol, atol, steps, lsmr_steps, lsmr_tol = config
     linear = lx.LSMR(rtol=lsmr_tol, atol=lsmr_tol, max_steps=lsmr_steps)
@@ -351,14 +381,15 @@ def _solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
         0,
         jnp.where(sol.result == optx.RESULTS.nonlinear_max_steps_reached, 1, 2),
     )
-    return y, sol.stats["num_steps"], code
+    loss = jnp.sum(_scaled_residual(y, args) ** 2)
+    return y, sol.stats["num_steps"], code, loss
 
 
 #: Solves of this process, by :func:`_export_key`: the exported program, compiled.
 _SOLVES: dict[str, Any] = {}
 
 
-def _run_solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any]:
+def _run_solve(config: tuple, y0: Any, args: Any) -> tuple[Any, Any, Any, Any]:
     """:func:`_solve`, traced once per machine for each configuration and shapes.
 
     JAX's persistent cache keeps the compiled program, but a new process still traces and

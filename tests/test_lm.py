@@ -8,8 +8,8 @@ import torch
 import trimesh
 
 import loopdiff
-from fitting.lm import _block_jacobi, load_solver, pack_terms, solve_lm
-from fitting.objective import FitWeights, build_terms, thin_plate_rows
+from fitting.lm import _block_jacobi, _residual, load_solver, pack_terms, solve_lm
+from fitting.objective import FitWeights, LinearTerms, build_terms, thin_plate_rows
 from fitting.projection import foot_points
 
 
@@ -99,6 +99,33 @@ def test_packing_the_terms_compiles_nothing(caplog):
     assert packed and packed[0]["value"]
     compiled = [r.getMessage() for r in caplog.records if r.getMessage().startswith("Compiling")]
     assert not compiled, compiled[:3]
+
+
+def test_packing_reuses_the_blocks_of_the_same_rows_only():
+    # A fit passes its thin-plate rows (the same arrays) to every solve: they are blocked
+    # once; the foot points' rows, new arrays every iteration, are blocked anew.
+    v, _, terms = _sphere_terms(6)
+    _, layout = pack_terms(terms)
+    again, _ = pack_terms(terms, layout)
+    same, _ = pack_terms(terms, layout)
+    assert all(a is b for a, b in zip(again[1]["value"], same[1]["value"], strict=True))
+    copies: dict[int, np.ndarray] = {}  # one copy per array: terms sharing rows still do
+    copied = LinearTerms(
+        terms=[
+            {**t, **{k: copies.setdefault(id(t[k]), t[k].copy()) for k in ("index", "value")}}
+            for t in terms.terms
+        ],
+        diag=terms.diag,
+    )
+    assert [len(g) for g in copied.groups()] == [len(g) for g in terms.groups()]
+    fresh, _ = pack_terms(copied, layout)
+    for a, b in zip(fresh[1]["value"], same[1]["value"], strict=True):
+        assert a is not b and np.array_equal(np.asarray(a), np.asarray(b))
+    # Reused or not, the solve's residual is the same.
+    x = np.random.default_rng(0).standard_normal(v.shape)
+    np.testing.assert_array_equal(
+        np.asarray(_residual(x, (same, terms.diag))), np.asarray(_residual(x, (fresh, terms.diag)))
+    )
 
 
 def test_block_jacobi_whitens_the_diagonal_blocks_of_the_normal_matrix():
