@@ -41,6 +41,7 @@ __all__ = [
     "LinearTerms",
     "build_terms",
     "distance_normals",
+    "proximal_term",
     "robust_weights",
     "thin_plate_rows",
 ]
@@ -297,6 +298,26 @@ def distance_normals(foot: FootPoints, points: np.ndarray, reach: float) -> np.n
     return out
 
 
+def _robust_distance(
+    foot: FootPoints, points: np.ndarray, directions: np.ndarray, dist: np.ndarray
+) -> np.ndarray:
+    """``(N,)`` distances the robust weights are taken of: the point-to-surface distance, but
+    for points beyond an open boundary (linearized along their residual, :func:`distance_normals`)
+    only its part along the surface normal.  Such a point's tangential distance says how far the
+    boundary falls short of the data, not that the point is an outlier; weighted by its full
+    distance, the data beyond a boundary that fell short lost its pull (bun180 at 1,000 faces:
+    those 0.6 % of the points a few per cent of the diagonal away, Cauchy weights ~0.01), and
+    the boundary stayed short."""
+    normal = foot.normal.numpy()
+    off = np.flatnonzero(np.any(directions != normal, axis=1))
+    if off.size == 0:
+        return dist
+    out = dist.copy()
+    res = foot.position.numpy()[off] - points[off]
+    out[off] = np.abs(np.einsum("ij,ij->i", res, normal[off]))
+    return out
+
+
 def _boundary_reach(dist: np.ndarray, diag: float) -> float:
     """How far past a boundary (tangentially) a point must be to pull it: ``_BOUNDARY_REACH``
     times the median distance (beyond the noise's tail: the median of ``|N(0, σ)|`` is 0.67 σ)."""
@@ -330,7 +351,13 @@ def build_terms(
     """Assemble the objective's linear terms for the current foot points."""
     n = len(points)
     dist = foot.distance.numpy()
-    rob = robust_weights(dist, weights.robust, weights.robust_scale, weights.robust_floor * diag)
+    directions = distance_normals(foot, points, _boundary_reach(dist, diag))
+    rob = robust_weights(
+        _robust_distance(foot, points, directions, dist),
+        weights.robust,
+        weights.robust_scale,
+        weights.robust_floor * diag,
+    )
     index, value = _ell(surf.basis_csr(foot.face, foot.uv), width)
     terms = []
     if weights.tangent:
@@ -339,7 +366,7 @@ def build_terms(
                 "index": index,
                 "value": value,
                 "target": points,
-                "normal": distance_normals(foot, points, _boundary_reach(dist, diag)),
+                "normal": directions,
                 "weight": weights.tangent * rob / n,
             }
         )
@@ -373,3 +400,45 @@ def build_terms(
         v = len(laplacian["index"])
         terms.append({**laplacian, "weight": np.full(v, weights.laplacian / v)})
     return LinearTerms(terms=terms, diag=diag)
+
+
+def proximal_term(terms: LinearTerms, vertices: np.ndarray, scale: float) -> dict[str, np.ndarray]:
+    """Rows ``x_v − x_v⁰`` for every control vertex, weighted ``scale`` times the median
+    per-vertex stiffness of the foot points' rows: the damping of a Gauss–Newton step.
+
+    The point-to-point weight damps the step only where the surface has data
+    (:func:`fitting.points._adapt_damping`).  A vertex that no data point sees (beyond an open
+    scan's edge, over a hole) is held by the thin plate alone, and an undamped step moved such
+    vertices half a face and back from one iteration to the next: the surface's flaps beyond
+    the data swung, with them the foot points of the points near the edge, and the RMS of
+    single range scans rose every other iteration (bun180 at 1,000 faces: 1.11e-3, 1.96e-3,
+    7.8e-4, 1.44e-3 of the diagonal).  One absolute weight for every vertex is small against
+    the rows of a vertex that many points see and dominates where none do.
+
+    Args:
+        terms: the objective's terms; the stiffness is that of its first group of rows (the
+            foot points'): ``Σ w a²`` over each vertex's entries.
+        vertices: ``(V, 3)`` the current control points (the rows' target).
+        scale: weight relative to the median stiffness of the vertices that have any.
+
+    Returns:
+        A term for :class:`LinearTerms` (``index``/``value`` ``(V, 4)``: one entry per row,
+        padded to the width the solvers' buckets start at).
+    """
+    group = terms.groups()[0]
+    index = group[0]["index"]
+    coef = sum((t["value"] ** 2 * t["weight"][:, None] for t in group), np.zeros(index.shape))
+    num_vertices = len(vertices)
+    stiffness = np.bincount(index.ravel(), coef.ravel(), minlength=num_vertices)
+    seen = stiffness[stiffness > 0]
+    weight = scale * (float(np.median(seen)) if seen.size else 1.0)
+    rows = np.zeros((num_vertices, 4), dtype=np.int64)
+    rows[:, 0] = np.arange(num_vertices)
+    value = np.zeros((num_vertices, 4))
+    value[:, 0] = 1.0
+    return {
+        "index": rows,
+        "value": value,
+        "target": np.array(vertices, dtype=np.float64, copy=True),
+        "weight": np.full(num_vertices, weight),
+    }

@@ -39,7 +39,14 @@ import loopdiff
 from loopdiff import LoopSurface
 
 from .lm import load_solver, solve_lm
-from .objective import FitWeights, basis_width, build_terms, laplacian_rows, thin_plate_rows
+from .objective import (
+    FitWeights,
+    basis_width,
+    build_terms,
+    laplacian_rows,
+    proximal_term,
+    thin_plate_rows,
+)
 from .outliers import data_diagonal, describe_sparse, far_points, sparse_points
 from .projection import FootPoints, foot_points, seed_map
 from .scans import check_points
@@ -70,6 +77,17 @@ _POINTS_PER_FACE = 12
 #: :func:`_adapt_damping`); it halves after an iteration that lowered the RMS, grows 4× after
 #: one that did not, and stays within these multiples of ``FitWeights.point``.
 _DAMPING_RANGE = (0.1, 100.0)
+#: Method "lm": weight of the steps' proximal rows (:func:`fitting.objective.proximal_term`)
+#: relative to the median vertex's data stiffness at the starting damping; it follows the
+#: square of the point-to-point weight's adaptation (1e-4 at its floor, 0.1).  RMS of the
+#: diagonal at 1,000 faces without / with it: single range scans of the bunny bun180 7.8e-4 /
+#: 5.5e-4, top3 1.4e-3 / 3.6e-4, chin 7.2e-4 / 4.4e-4, bun270 6.6e-4 / 4.9e-4 (their fits'
+#: RMS rose every other iteration before); 100k points sampled from meshes at 500 faces Spot
+#: 3.75e-4 / 3.74e-4, fandisk 2.00e-4 / 1.95e-4, teapot 4.2e-4 / 3.3e-4 (Spot at 2,000 faces
+#: 2.31e-4 / 2.35e-4).  Following the adaptation linearly (1e-3 at the floor) damped the
+#: meshes' slow tangential adjustment too: Spot 3.97e-4, fandisk 2.10e-4.  The merged bunny
+#: scan at 2,000 faces reached 7.00e-4 (every 10th point) after 6 iterations instead of 10.
+_PROXIMAL = 1e-2
 #: ``iterations="auto"``: ``_AUTO_ITERATIONS`` outer iterations, then more while the last one
 #: lowered the RMS by more than ``_KEEP_GOING`` (relative), up to ``_AUTO_MAX_ITERATIONS``.
 #: Most fits have slowed to ~1 % per iteration by the 8th (the bunny scan at 2,000 faces:
@@ -91,10 +109,11 @@ class FitResult:
         surface: the :class:`loopdiff.LoopSurface` of ``faces``.
         history: one dict per control mesh (the initial one, then one per solve):
             ``iteration`` (solves so far), ``seconds`` (when it was produced), ``loss`` (of the
-            solve that produced it), ``rms``, ``rms_trimmed`` (closest 99 % of the points) and
-            ``max`` distances relative to the data's diagonal (the bounding box of the points
-            without far and isolated outliers, :func:`fitting.outliers.data_diagonal`), on the
-            fitting subset, and ``point_weight`` (the point-to-point weight of that solve; see
+            solve that produced it; for ``"lm"`` with its proximal rows), ``rms``,
+            ``rms_trimmed`` (closest 99 % of the points) and ``max`` distances relative to the
+            data's diagonal (the bounding box of the points without far and isolated outliers,
+            :func:`fitting.outliers.data_diagonal`), on the fitting subset, and
+            ``point_weight`` (the point-to-point weight of that solve; see
             ``adaptive_damping``).
         metrics: final metrics on *all* points, far and isolated outliers included: ``rms,
             mean, max, p95, p99`` (relative), the diagonal, counts (``far_points``: how many lie
@@ -181,8 +200,10 @@ def fit_points(
         write_outputs: with ``outdir``, also write the final outputs (:func:`save_fit`);
             False: checkpoints only.
         adaptive_damping: for ``method="lm"``, adapt the point-to-point weight between outer
-            iterations like Levenberg–Marquardt damping (:func:`_adapt_damping`); False keeps
-            ``weights.point`` fixed.  Adam and L-BFGS always keep it fixed.
+            iterations like Levenberg–Marquardt damping (:func:`_adapt_damping`), and with it
+            the weight of the steps' proximal rows (:data:`_PROXIMAL`); False keeps both
+            fixed (``weights.point``, and the proximal rows at their starting weight).  Adam
+            and L-BFGS always keep the point-to-point weight fixed and have no proximal rows.
         creases: sharp feature lines of the control mesh.  ``"auto"`` (default): where the
             data has sharp feature lines (:func:`fitting.sharp_features.sharp_features`: the
             points around more than 27 % of the initial mesh's sharp edges kink), every
@@ -398,6 +419,10 @@ def fit_points(
                 width=width,
             )
             if method == "lm":
+                # The step's damping where no data holds the vertices (proximal_term), in step
+                # with the point-to-point weight's (damping / weights.point is 1 at the start).
+                scale = _PROXIMAL * (damping / weights.point if weights.point > 0 else 1.0) ** 2
+                terms.terms.append(proximal_term(terms, x.detach().numpy(), scale))
                 sol = solve_lm(terms, x.detach().numpy(), method=solver, blocks=layout)
                 x, layout = torch.from_numpy(sol.vertices), sol.blocks
                 loss = sol.loss

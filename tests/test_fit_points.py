@@ -526,3 +526,92 @@ def test_bad_creases_are_rejected(cube, kwargs, needle):
     pts, v, f = cube
     with pytest.raises(ValueError, match=needle):
         fitting.fit_points(pts, init=(v, f), iterations=1, sample=None, **kwargs)
+
+
+def _half_covered_patch():
+    """``(surf, v_true, x, pts, terms)``: the height-field patch, data on its left half only
+    (x < 0.45), the start flat, and the objective's terms at the start's foot points."""
+    from fitting.objective import FitWeights, build_terms, thin_plate_rows
+    from fitting.projection import foot_points
+
+    v_true, f = _height_field_patch()
+    surf = loopdiff.LoopSurface(f)
+    rng = np.random.default_rng(3)
+    face = rng.integers(0, len(f), 8_000)
+    uv = rng.random((8_000, 2))
+    uv[uv.sum(1) > 1] = 1 - uv[uv.sum(1) > 1]
+    clean = surf(torch.from_numpy(v_true), torch.from_numpy(face), torch.from_numpy(uv)).numpy()
+    pts = clean[clean[:, 0] < 0.45]
+    x = v_true.copy()
+    x[:, 2] = 0.0
+    xt = torch.from_numpy(x)
+    foot = foot_points(surf, xt, torch.from_numpy(pts))
+    terms = build_terms(surf, xt, pts, foot, FitWeights(), 1.5, smooth_rows=thin_plate_rows(surf))
+    return surf, v_true, x, pts, terms
+
+
+def test_proximal_rows_weigh_the_median_stiffness_and_vanish_at_the_anchor():
+    from fitting.objective import proximal_term
+
+    _, _, x, _, terms = _half_covered_patch()
+    # The stiffness Σ w a² of each vertex over the foot points' rows, accumulated row by row.
+    stiffness = np.zeros(len(x))
+    for t in terms.groups()[0]:
+        for r in range(len(t["index"])):
+            for k, a in zip(t["index"][r], t["value"][r], strict=True):
+                stiffness[k] += t["weight"][r] * a * a
+    term = proximal_term(terms, x, 0.03)
+    np.testing.assert_allclose(term["weight"], 0.03 * np.median(stiffness[stiffness > 0]))
+    assert (stiffness == 0).sum() > 10  # the right half: vertices no point sees
+    # Row v is x_v itself (one entry, the rest padding), its target the anchor.
+    np.testing.assert_array_equal(term["index"][:, 0], np.arange(len(x)))
+    np.testing.assert_array_equal(term["value"][:, 0], 1.0)
+    assert not term["value"][:, 1:].any()
+    np.testing.assert_array_equal(term["target"], x)
+
+
+def test_proximal_rows_hold_the_vertices_that_no_data_sees():
+    from fitting.lm import solve_lm
+    from fitting.objective import LinearTerms, proximal_term
+
+    _, _, x, _, terms = _half_covered_patch()
+    group = terms.groups()[0]
+    index = group[0]["index"]
+    coef = sum(t["value"] ** 2 * t["weight"][:, None] for t in group)
+    stiffness = np.bincount(index.ravel(), coef.ravel(), minlength=len(x))
+    seen = stiffness > 0
+    well_seen = stiffness >= np.median(stiffness[seen])
+    free = solve_lm(terms, x).vertices
+    damped_terms = LinearTerms(terms=[*terms.terms, proximal_term(terms, x, 1e-2)], diag=1.5)
+    damped = solve_lm(damped_terms, x).vertices
+    moved = np.linalg.norm(free - x, axis=1)
+    held = np.linalg.norm(damped - x, axis=1)
+    # Only the thin plate holds the unseen vertices: undamped they move as far as the seen
+    # ones; the proximal rows keep them near where they were ...
+    assert held[~seen].max() < 0.1 * moved[~seen].max()
+    # ... while the vertices that many points see still move to the data (from the flat start
+    # to the true heights), the same as without.
+    step = np.abs(free[well_seen, 2] - x[well_seen, 2]).max()
+    assert np.abs(damped[well_seen, 2] - free[well_seen, 2]).max() < 0.05 * step, step
+
+
+@pytest.mark.data
+def test_an_open_range_scan_fits_without_its_boundary_swinging():
+    """One range scan of the bunny (bun180, 40k points, open) at 1,000 faces.  Before the
+    steps' proximal rows the flaps of the surface beyond the scan's edge swung from one
+    iteration to the next (RMS of the fit subset, 1e-4 of the diagonal: 26.4, 16.7, 11.1,
+    19.6, 7.8, 14.4, 9.5; the fit stopped there, 7.79e-4 on all points); with them it fell to
+    5.46e-4 in 9 iterations."""
+    from pathlib import Path
+
+    scan = Path(__file__).resolve().parents[2] / "shared" / "data" / "bunny-scans" / "bun180.ply"
+    if not scan.is_file():
+        pytest.skip(f"bunny scan not found at {scan}")
+    pts = fitting.load_scan(scan)
+    with pytest.warns(RuntimeWarning, match="open surface"):
+        res = fitting.fit_points(pts, faces=1000)
+    assert res.metrics["rms"] < 6.5e-4, res.metrics["rms"]
+    rms = [h["rms"] for h in res.history]
+    # At most one iteration raised the RMS (the fit keeps its best mesh), by at most a tenth.
+    rises = [b / a for a, b in itertools.pairwise(rms) if b > a]
+    assert len(rises) <= 1 and max(rises, default=1.0) < 1.1, rms

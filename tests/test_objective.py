@@ -222,3 +222,30 @@ def test_distance_is_linearized_along_the_residual_beyond_a_boundary():
     assert np.allclose(np.abs(n[1] @ res), np.linalg.norm(res))
     assert abs(n[1][2]) < 1e-9
     assert np.allclose(np.abs(n[2]), [0, 0, 1], atol=1e-9)
+
+
+def test_points_beyond_a_boundary_are_robust_weighted_by_their_height_off_the_surface():
+    # The planar hexagon fan again, 400 points on it with noise 0.01 (the robust threshold's
+    # scale), and three more: one 0.5 above its middle (an outlier: weighted down), one 0.5
+    # beyond its boundary in its plane (the boundary falls short of it: weighted fully, so that
+    # it pulls the boundary out) and one beyond it and 0.5 above (an outlier again).
+    t = np.linspace(0.0, 2.0 * np.pi, 7)[:-1]
+    v = np.r_[[[0.0, 0.0, 0.0]], np.c_[np.cos(t), np.sin(t), np.zeros(6)]]
+    f = np.array([[0, 1 + i, 1 + (i + 1) % 6] for i in range(6)])
+    surf = loopdiff.LoopSurface(f)
+    rng = np.random.default_rng(5)
+    r, a = 0.5 * np.sqrt(rng.random(400)), 2.0 * np.pi * rng.random(400)
+    on = np.c_[r * np.cos(a), r * np.sin(a), 0.01 * rng.standard_normal(400)]
+    edge = float(surf(torch.from_numpy(v), torch.tensor([0]), torch.tensor([[0.5, 0.5]]))[0, 0])
+    special = np.array([[0.1, 0.0, 0.5], [edge + 0.5, 0.0, 0.0], [edge + 0.5, 0.0, 0.5]])
+    pts = np.r_[on, special]
+    x = torch.from_numpy(v)
+    foot = foot_points(surf, x, torch.from_numpy(pts), tolerance=1e-12)
+    weights = FitWeights(robust="cauchy", robust_floor=0.0)
+    terms = build_terms(surf, x, pts, foot, weights, 1.0)
+    w = terms.terms[0]["weight"] * len(pts)  # the tangent term, 1/points undone
+    assert np.median(w[:400]) > 0.9
+    above, beyond, beyond_above = w[400:]
+    assert above < 0.05
+    assert beyond > 0.99
+    assert beyond_above < 0.05
