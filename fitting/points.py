@@ -86,7 +86,8 @@ _DAMPING_RANGE = (0.1, 100.0)
 #: 3.75e-4 / 3.74e-4, fandisk 2.00e-4 / 1.95e-4, teapot 4.2e-4 / 3.3e-4 (Spot at 2,000 faces
 #: 2.31e-4 / 2.35e-4).  Following the adaptation linearly (1e-3 at the floor) damped the
 #: meshes' slow tangential adjustment too: Spot 3.97e-4, fandisk 2.10e-4.  The merged bunny
-#: scan at 2,000 faces reached 7.00e-4 (every 10th point) after 6 iterations instead of 10.
+#: scan at 2,000 faces (every 10th point): 7.00e-4 after 8 iterations instead of 10, 6.86e-4
+#: after 40 instead of 6.90e-4.
 _PROXIMAL = 1e-2
 #: ``iterations="auto"``: ``_AUTO_ITERATIONS`` outer iterations, then more while the last one
 #: lowered the RMS by more than ``_KEEP_GOING`` (relative), up to ``_AUTO_MAX_ITERATIONS``.
