@@ -260,15 +260,21 @@ def _height_field_patch(n: int = 8) -> tuple[np.ndarray, np.ndarray]:
     return np.c_[g, 0.15 * np.sin(3 * g[:, 0]) * np.cos(2 * g[:, 1])], np.array(f)
 
 
+def _patch_samples(surf, vertices, count: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(face, uv, points)``: ``count`` uniform random parameters and their limit points."""
+    face = rng.integers(0, surf.num_faces, count)
+    uv = rng.random((count, 2))
+    uv[uv.sum(1) > 1] = 1 - uv[uv.sum(1) > 1]
+    points = surf(torch.from_numpy(vertices), torch.from_numpy(face), torch.from_numpy(uv))
+    return face, uv, points.numpy()
+
+
 def test_open_control_mesh_recovers_an_open_limit_surface_within_the_noise():
     """A single range scan is open: fit an open control mesh (boundary = cubic B-spline)."""
     v_true, f = _height_field_patch()
     surf = loopdiff.LoopSurface(f)
     rng = np.random.default_rng(0)
-    face = rng.integers(0, len(f), 20_000)
-    uv = rng.random((20_000, 2))
-    uv[uv.sum(1) > 1] = 1 - uv[uv.sum(1) > 1]
-    clean = surf(torch.from_numpy(v_true), torch.from_numpy(face), torch.from_numpy(uv)).numpy()
+    face, uv, clean = _patch_samples(surf, v_true, 20_000, rng)
     diag = float(np.linalg.norm(clean.max(0) - clean.min(0)))
     noisy = clean + 1e-3 * diag * rng.standard_normal(clean.shape)
     flat = v_true.copy()
@@ -536,11 +542,7 @@ def _half_covered_patch():
 
     v_true, f = _height_field_patch()
     surf = loopdiff.LoopSurface(f)
-    rng = np.random.default_rng(3)
-    face = rng.integers(0, len(f), 8_000)
-    uv = rng.random((8_000, 2))
-    uv[uv.sum(1) > 1] = 1 - uv[uv.sum(1) > 1]
-    clean = surf(torch.from_numpy(v_true), torch.from_numpy(face), torch.from_numpy(uv)).numpy()
+    _, _, clean = _patch_samples(surf, v_true, 8_000, np.random.default_rng(3))
     pts = clean[clean[:, 0] < 0.45]
     x = v_true.copy()
     x[:, 2] = 0.0
