@@ -413,7 +413,10 @@ def proximal_term(terms: LinearTerms, vertices: np.ndarray, scale: float) -> dic
     the data swung, with them the foot points of the points near the edge, and the RMS of
     single range scans rose every other iteration (bun180 at 1,000 faces: 1.11e-3, 1.96e-3,
     7.8e-4, 1.44e-3 of the diagonal).  One absolute weight for every vertex is small against
-    the rows of a vertex that many points see and dominates where none do.
+    the rows of a vertex that many points see (along the surface normal, where they hold it)
+    and dominates where none do.  Along the surface, where only the point-to-point weight
+    holds a seen vertex, it adds to that damping: :func:`fitting.points.fit_points` lowers
+    ``scale`` as the steps keep succeeding (to 1e-4, of the order of that weight's floor).
 
     Args:
         terms: the objective's terms; the stiffness is that of its first group of rows (the
