@@ -89,7 +89,8 @@ _DAMPING_RANGE = (0.1, 100.0)
 #: scan at 2,000 faces (every 10th point): 7.00e-4 after 8 iterations instead of 10, 6.86e-4
 #: after 40 instead of 6.90e-4.  3e-3 and 3e-2 reached 7.00e-4 after 8 too; 3e-3 let open
 #: views swing again (bun180 7.2e-4, bun045 4.7e-4 against 4.2e-4), 3e-2 slowed the meshes
-#: (Spot at 500 faces 3.83e-4, fandisk 2.04e-4).
+#: (Spot at 500 faces 3.83e-4, fandisk 2.04e-4); the cube of the adaptation instead of its
+#: square let them swing too (bun315 7.6e-4 → 1.26e-3 in its 7th iteration; teapot 3.9e-4).
 _PROXIMAL = 1e-2
 #: ``iterations="auto"``: ``_AUTO_ITERATIONS`` outer iterations, then more while the last one
 #: lowered the RMS by more than ``_KEEP_GOING`` (relative), up to ``_AUTO_MAX_ITERATIONS``.
