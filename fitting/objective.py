@@ -284,6 +284,15 @@ def distance_normals(foot: FootPoints, points: np.ndarray, reach: float) -> np.n
     that falls short of the data by more is pulled to it.  A point on the surface has no
     residual direction; it keeps the normal too (``reach > 0``).
     """
+    return _linearization(foot, points, reach)[0]
+
+
+def _linearization(
+    foot: FootPoints, points: np.ndarray, reach: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(directions, off, along)``: :func:`distance_normals`' directions, the ``(N,)`` mask of
+    the points linearized along their residual (beyond an open boundary) and the residuals'
+    ``(N,)`` signed parts along the surface normal."""
     normal = foot.normal.numpy()
     res = foot.position.numpy() - points
     length = np.linalg.norm(res, axis=1)
@@ -291,31 +300,11 @@ def distance_normals(foot: FootPoints, points: np.ndarray, reach: float) -> np.n
     tangential = np.sqrt(np.maximum(length**2 - along**2, 0.0))
     off = (np.abs(along) < _NORMAL_COSINE * length) & (tangential > reach)
     if not off.any():
-        return normal
+        return normal, off, along
     out = normal.copy()
     sign = np.where(along[off] < 0, -1.0, 1.0)
     out[off] = res[off] * (sign / length[off])[:, None]
-    return out
-
-
-def _robust_distance(
-    foot: FootPoints, points: np.ndarray, directions: np.ndarray, dist: np.ndarray
-) -> np.ndarray:
-    """``(N,)`` distances the robust weights are taken of: the point-to-surface distance, but
-    for points beyond an open boundary (linearized along their residual, :func:`distance_normals`)
-    only its part along the surface normal.  Such a point's tangential distance says how far the
-    boundary falls short of the data, not that the point is an outlier; weighted by its full
-    distance, the data beyond a boundary that fell short lost its pull (bun180 at 1,000 faces:
-    those 0.6 % of the points a few per cent of the diagonal away, Cauchy weights ~0.01), and
-    the boundary stayed short."""
-    normal = foot.normal.numpy()
-    off = np.flatnonzero(np.any(directions != normal, axis=1))
-    if off.size == 0:
-        return dist
-    out = dist.copy()
-    res = foot.position.numpy()[off] - points[off]
-    out[off] = np.abs(np.einsum("ij,ij->i", res, normal[off]))
-    return out
+    return out, off, along
 
 
 def _boundary_reach(dist: np.ndarray, diag: float) -> float:
@@ -351,9 +340,14 @@ def build_terms(
     """Assemble the objective's linear terms for the current foot points."""
     n = len(points)
     dist = foot.distance.numpy()
-    directions = distance_normals(foot, points, _boundary_reach(dist, diag))
+    directions, off, along = _linearization(foot, points, _boundary_reach(dist, diag))
+    # Points beyond an open boundary are robust-weighted by their residual's part along the
+    # normal only: their tangential distance says how far the boundary falls short of the
+    # data, not that they are outliers.  Weighted by their full distance, the data beyond a
+    # boundary that fell short lost its pull (bun180 at 1,000 faces: those 0.6 % of the points
+    # a few per cent of the diagonal away, Cauchy weights ~0.01), and the boundary stayed short.
     rob = robust_weights(
-        _robust_distance(foot, points, directions, dist),
+        np.where(off, np.abs(along), dist),
         weights.robust,
         weights.robust_scale,
         weights.robust_floor * diag,

@@ -426,8 +426,9 @@ def fit_points(
                 # The step's damping where no data holds the vertices (proximal_term), in step
                 # with the point-to-point weight's (damping / weights.point is 1 at the start).
                 scale = _PROXIMAL * (damping / weights.point if weights.point > 0 else 1.0) ** 2
-                terms.terms.append(proximal_term(terms, x.detach().numpy(), scale))
-                sol = solve_lm(terms, x.detach().numpy(), method=solver, blocks=layout)
+                x_np = x.detach().numpy()
+                terms.terms.append(proximal_term(terms, x_np, scale))
+                sol = solve_lm(terms, x_np, method=solver, blocks=layout)
                 x, layout = torch.from_numpy(sol.vertices), sol.blocks
                 loss = sol.loss
             else:
