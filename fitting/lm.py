@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from .blocks import block_rows, take_rows
 from .ell import BUCKET_WIDTHS
@@ -483,6 +484,10 @@ def _scaled_residual(y: Any, args: Any) -> Any:
     return _residual(jnp.einsum("vij,vj->vi", inverse_root, y), (packed, diag))
 
 
+#: The entries ``(i, j)``, ``i <= j``, of a symmetric 3×3 block.
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
 def _block_jacobi(terms: LinearTerms, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:
     """``(M^½, M^-½)``, each ``(V, 3, 3)``, of the 3×3 diagonal blocks ``M_v`` of ``JᵀJ``.
 
@@ -494,24 +499,37 @@ def _block_jacobi(terms: LinearTerms, num_vertices: int) -> tuple[np.ndarray, np
     variables changed to ``y_v = M_v^½ x_v`` every block of the scaled normal matrix is ``I``.
     """
     blocks = np.zeros((num_vertices, 3, 3))
-    for t in terms.terms:
-        coef = t["value"] ** 2 * (t["weight"] / terms.diag**2)[:, None]  # (R, K)
-        flat = t["index"].ravel()
-        if "normal" in t:
-            # Σ coef · n nᵀ per vertex, one bincount per entry of the symmetric 3×3 block
-            # (np.add.at over the (R·K, 3, 3) products took 0.35 s of a 0.97 s solve here).
-            n = t["normal"]
-            for i in range(3):
-                for j in range(i, 3):
-                    acc = np.bincount(
-                        flat, (coef * (n[:, i] * n[:, j])[:, None]).ravel(), minlength=num_vertices
-                    )
-                    blocks[:, i, j] += acc
+    for group in terms.groups():
+        # Σ w a² over each vertex's entries is Sᵀ w with S the rows' squared values: one sparse
+        # product per group for all its terms (the normal terms' six n_i n_j products as six
+        # columns) instead of a bincount per term and entry (bunny scan, 2,000 faces: 7 ms
+        # instead of 25 ms per solve).  The padded rows hold zeros, so S needs no sorting.
+        index = group[0]["index"]
+        rows, width = index.shape
+        squares = sp.csr_matrix(
+            (np.square(group[0]["value"]).ravel(), index.ravel(), np.arange(rows + 1) * width),
+            shape=(rows, num_vertices),
+        )
+        columns = []
+        for t in group:
+            w = t["weight"] / terms.diag**2
+            if "normal" in t:
+                n = t["normal"]
+                columns += [w * n[:, i] * n[:, j] for i, j in _UPPER]
+            else:
+                columns.append(w)
+        sums = squares.T @ np.stack(columns, axis=1)  # (V, columns)
+        c = 0
+        for t in group:
+            if "normal" in t:
+                for m, (i, j) in enumerate(_UPPER):
+                    blocks[:, i, j] += sums[:, c + m]
                     if i != j:
-                        blocks[:, j, i] += acc
-        else:
-            scalar = np.bincount(flat, coef.ravel(), minlength=num_vertices)
-            blocks[:, [0, 1, 2], [0, 1, 2]] += scalar[:, None]
+                        blocks[:, j, i] += sums[:, c + m]
+                c += len(_UPPER)
+            else:
+                blocks[:, [0, 1, 2], [0, 1, 2]] += sums[:, c : c + 1]
+                c += 1
     lam, q = np.linalg.eigh(blocks)
     lam = np.maximum(lam, max(float(lam.max()), 1e-300) * 1e-12)
     root = np.einsum("vij,vj,vkj->vik", q, np.sqrt(lam), q)

@@ -336,8 +336,14 @@ def build_terms(
     laplacian: dict[str, np.ndarray] | None = None,
     samples: tuple[np.ndarray, np.ndarray] | None = None,
     width: int | None = None,
+    basis: sp.csr_matrix | None = None,
 ) -> LinearTerms:
-    """Assemble the objective's linear terms for the current foot points."""
+    """Assemble the objective's linear terms for the current foot points.
+
+    ``basis``: the ``(N, V)`` position basis at the foot points
+    (:meth:`loopdiff.LoopSurface.basis_csr` of ``foot.face, foot.uv``) where the caller has
+    built it (a fit keeps it for the next warm start of its foot points); built here otherwise.
+    """
     n = len(points)
     dist = foot.distance.numpy()
     directions, off, along = _linearization(foot, points, _boundary_reach(dist, diag))
@@ -352,7 +358,9 @@ def build_terms(
         weights.robust_scale,
         weights.robust_floor * diag,
     )
-    index, value = _ell(surf.basis_csr(foot.face, foot.uv), width)
+    if basis is None:
+        basis = surf.basis_csr(foot.face, foot.uv)
+    index, value = _ell(basis, width)
     terms = []
     if weights.tangent:
         terms.append(

@@ -62,6 +62,17 @@ METHODS = ("lm", "adam", "lbfgs")
 #: (fewer rounds), and a Gauss–Newton fit's every-10th-point RMS per iteration was the same to
 #: 3–4 digits.
 _FOOT_TOLERANCE = 1e-5
+#: ... and inside the fit, whose foot points linearize the distances for the next solve and
+#: measure the iterates: a looser step, and the last 0.1 % of the points left where they are
+#: (the closest parameters found so far, a distance a little too large) instead of taking
+#: their own rounds.  The distance is stationary at the foot point, so a parameter error of
+#: 1e-4 changes it by ~1e-8 of a face's size.  Bunny scan, 30k points, 2,000 faces, warm
+#: starts: 0.19 s instead of 0.22 s; the fit subset's sum of squared distances 4e-5 higher
+#: (16 points unconverged, at most 1.2e-4 of the diagonal too far); a Gauss–Newton fit's
+#: every-10th-point RMS per iteration the same to 4 digits.  The final metrics use
+#: ``_FOOT_TOLERANCE`` and every round.
+_FIT_FOOT_TOLERANCE = 1e-4
+_FIT_UNCONVERGED = 1e-3
 #: Warn when more than this fraction of the points are isolated (each single range scan of the
 #: bunny has 0–5 isolated stray returns, at most 0.02 %, which need no warning).
 _SPARSE_WARNING = 0.01
@@ -350,6 +361,9 @@ def fit_points(
     best: tuple[float, np.ndarray, FootPoints | None] = (np.inf, x.detach().numpy().copy(), None)
     loss = float("nan")
     layout: tuple = ()  # of the compiled solve, kept between solves (fitting.lm.pack_terms)
+    # The position basis at the current foot points: the objective's rows, then the next warm
+    # start's positions of them (fitting.projection.foot_points' previous_basis).
+    basis = None
     bar = _progress(max(limit - start_iter, 0), progress)
     it = start_iter
     try:
@@ -358,7 +372,16 @@ def fit_points(
             if restored is not None:
                 foot, restored = restored, None
             else:
-                foot = foot_points(surf, x, sub_t, previous=foot, tolerance=_FOOT_TOLERANCE)
+                foot = foot_points(
+                    surf,
+                    x,
+                    sub_t,
+                    previous=foot,
+                    previous_basis=basis,
+                    tolerance=_FIT_FOOT_TOLERANCE,
+                    unconverged=_FIT_UNCONVERGED if foot is not None else 0.0,
+                )
+                basis = None
             d = foot.distance.numpy()
             rms = float(np.sqrt(np.mean(d**2)) / diag)
             if rms < best[0]:
@@ -409,6 +432,7 @@ def fit_points(
                 damping = _adapt_damping(
                     damping, history[-1]["rms"] < history[-2]["rms"], weights.point
                 )
+            basis = surf.basis_csr(foot.face, foot.uv)
             terms = build_terms(
                 surf,
                 x,
@@ -421,6 +445,7 @@ def fit_points(
                 laplacian=lap,
                 samples=samples,
                 width=width,
+                basis=basis,
             )
             if method == "lm":
                 # The step's damping where no data holds the vertices (proximal_term), in step
@@ -880,6 +905,9 @@ def _checkpoint(
 
 
 _FOOT_FIELDS = ("face", "uv", "position", "normal", "distance", "converged")
+#: ... and, where the foot points have them, their derivatives (the next warm start's first
+#: Jacobian: a resumed fit then takes the very steps of the uninterrupted one).
+_FOOT_DERIVATIVES = ("du", "dv")
 
 
 def _subset_digest(subset: np.ndarray) -> str:
@@ -891,6 +919,9 @@ def _foot_arrays(digest: str, foot: FootPoints) -> dict[str, np.ndarray]:
     """A checkpoint's ``foot_*`` arrays: the foot points and the digest of their points
     (:func:`_subset_digest`)."""
     arrays = {f"foot_{k}": getattr(foot, k).numpy() for k in _FOOT_FIELDS}
+    for k in _FOOT_DERIVATIVES:
+        if getattr(foot, k) is not None:
+            arrays[f"foot_{k}"] = getattr(foot, k).numpy()
     arrays["foot_points_sha256"] = np.asarray(digest)
     return arrays
 
@@ -903,4 +934,5 @@ def _restored_foot(ck: Any, digest: str) -> FootPoints | None:
         return None
     if str(ck["foot_points_sha256"]) != digest:
         return None
-    return FootPoints(**{k: torch.from_numpy(ck[f"foot_{k}"]) for k in _FOOT_FIELDS})
+    fields = (*_FOOT_FIELDS, *(k for k in _FOOT_DERIVATIVES if f"foot_{k}" in ck.files))
+    return FootPoints(**{k: torch.from_numpy(ck[f"foot_{k}"]) for k in fields})

@@ -54,6 +54,9 @@ class FootPoints:
         normal: ``(N, 3)`` unit limit normal there.
         distance: ``(N,)`` ``|position − point|``.
         converged: ``(N,)`` bool, the last Gauss–Newton step was below tolerance.
+        du, dv: ``(N, 3)`` first derivatives of the limit surface there (None in foot points
+            restored from a checkpoint); a later warm start given ``previous_basis`` takes them
+            as its first round's Jacobian.
     """
 
     face: torch.Tensor
@@ -62,6 +65,8 @@ class FootPoints:
     normal: torch.Tensor
     distance: torch.Tensor
     converged: torch.Tensor
+    du: torch.Tensor | None = None
+    dv: torch.Tensor | None = None
 
     def signed_distance(self, points: torch.Tensor) -> torch.Tensor:
         """``(N,)`` distance signed by the normal (positive outside)."""
@@ -74,10 +79,12 @@ def foot_points(
     points: torch.Tensor,
     *,
     previous: FootPoints | None = None,
+    previous_basis: sp.csr_matrix | None = None,
     seed_level: int = SEED_LEVEL,
     iterations: int = 16,
     tolerance: float = 1e-9,
     chunk: int = 1 << 17,
+    unconverged: float = 0.0,
 ) -> FootPoints:
     """Closest points of the limit surface of ``vertices`` to ``points``.
 
@@ -89,10 +96,21 @@ def foot_points(
             tessellation seed is refined.  Rival seeds on another sheet (module docstring) are
             tried in cold starts only: a warm start keeps the sheets its previous foot points
             chose.
+        previous_basis: ``(N, V)`` the position basis at ``previous``'s parameters
+            (:meth:`loopdiff.LoopSurface.basis_csr`; a fit has it from its objective's rows):
+            the previous foot points' positions on this surface are then one sparse product
+            instead of an evaluation, and their Jacobian in the first round the one
+            ``previous`` holds (of the surface before the step; every point is evaluated
+            before it can converge).  On the bunny scan (30k points, 2,000 faces) the
+            evaluation took 37 ms of a warm start's ~0.25 s, the product 1.4 ms.
         seed_level: tessellation level of the KD-tree seeds (``4**level`` samples per face).
         iterations: Gauss–Newton iterations at most.
         tolerance: stop a point when its step is below ``tolerance`` in parameter units.
         chunk: points per evaluation batch (bounds memory).
+        unconverged: stop refining once at most this fraction of the points still moves;
+            those keep the closest parameters found so far (``converged`` False).  The last
+            few points take many rounds of fixed cost each (bunny scan, 30k points, 2,000
+            faces, warm: the rounds after the 6th moved 61 points and took 25 ms of ~0.22 s).
 
     Returns:
         :class:`FootPoints`.
@@ -118,7 +136,14 @@ def foot_points(
         else:
             # The previous foot points are evaluated with their derivatives: where they beat
             # the tessellation seed (almost everywhere in a fit) that is the state's start.
-            pos, du, dv = _evaluate_chunked(surf, x, previous.face, previous.uv, chunk, _FIRST)
+            stale = None
+            if _can_reuse(previous, previous_basis, x):
+                assert previous.du is not None and previous.dv is not None
+                pos = torch.from_numpy(previous_basis @ x.numpy()).to(x.dtype)
+                du, dv = previous.du.to(x.dtype).clone(), previous.dv.to(x.dtype).clone()
+                stale = torch.ones(len(pts), dtype=torch.bool)
+            else:
+                pos, du, dv = _evaluate_chunked(surf, x, previous.face, previous.uv, chunk, _FIRST)
             better = (pos - pts).norm(dim=1) < torch.from_numpy(dist).to(x.device, x.dtype)
             face = torch.where(better, previous.face, face)
             uv = torch.where(better[:, None], previous.uv.to(x.dtype), uv)
@@ -128,7 +153,10 @@ def foot_points(
                     surf, x, face[seeded], uv[seeded], chunk, _FIRST
                 )
                 pos[seeded], du[seeded], dv[seeded] = p_s, du_s, dv_s
+                if stale is not None:
+                    stale[seeded] = False
             state = _State.from_evaluation(face, uv, pos - pts, du, dv)
+            state.stale = stale
         # Near creases and thin parts the distance has several local minima, and the nearest
         # seed may lie on the wrong sheet: a point with one of its nearest seeds on a rival
         # face (another sheet, :func:`_rival_seeds`) is refined from there too, in the same
@@ -157,12 +185,13 @@ def foot_points(
             )
             state = _State.concat(state, other)
             pts = torch.cat([pts, pts[chosen]])
-        _refine(state, surf, x, pts, iterations, tolerance, chunk)
+        _refine(state, surf, x, pts, iterations, tolerance, chunk, int(unconverged * len(pts)))
         if chosen.numel():
             main_sq = (state.residual[chosen] ** 2).sum(1)
             rival_sq = (state.residual[n:] ** 2).sum(1)
             state = state.keep_closer(n, chosen, rival_sq < main_sq)
             pts = pts[:n]
+        state.refresh_stale(surf, x, chunk)
         face, uv, converged = state.face, state.uv, state.converged
         position, normal = state.residual + pts, _tangent_normals(surf, x, state, chunk)
         return FootPoints(
@@ -172,7 +201,22 @@ def foot_points(
             normal=normal,
             distance=(position - pts).norm(dim=1),
             converged=converged,
+            du=state.du,
+            dv=state.dv,
         )
+
+
+def _can_reuse(previous: FootPoints, basis: sp.csr_matrix | None, x: torch.Tensor) -> bool:
+    """Whether a warm start can take ``previous``'s positions from ``basis`` and its stored
+    derivatives (see :func:`foot_points`' ``previous_basis``)."""
+    if basis is None or previous.du is None or previous.dv is None or x.device.type != "cpu":
+        return False
+    expected = (len(previous.face), len(x))
+    if basis.shape != expected:
+        raise ValueError(
+            f"previous_basis must be (points, vertices) = {expected}, got {basis.shape}"
+        )
+    return True
 
 
 def _refine(
@@ -183,12 +227,13 @@ def _refine(
     iterations: int,
     tolerance: float,
     chunk: int,
+    leave: int = 0,
 ) -> None:
-    """Damped Gauss–Newton (then Newton) rounds on ``state`` until every point converged or
-    ``iterations`` rounds are done."""
+    """Damped Gauss–Newton (then Newton) rounds on ``state`` until at most ``leave`` points
+    are unconverged or ``iterations`` rounds are done."""
     for it in range(iterations):
         active = torch.nonzero(~state.converged).squeeze(1)
-        if active.numel() == 0:
+        if active.numel() <= leave:
             break
         # Points still moving after a few rounds, or the last few per cent of them, take
         # Newton steps (exact second derivatives): Gauss–Newton converges only linearly where
@@ -341,6 +386,9 @@ class _State:
     # (x_uu, x_uv, x_vv), each (N, 3), at the accepted parameters where ``second`` is True
     hessian: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
     second: torch.Tensor | None = None
+    # (N,) bool: du, dv are of the surface before the last step (a warm start's reused ones,
+    # :func:`foot_points`' ``previous_basis``), so a small step there proves nothing yet
+    stale: torch.Tensor | None = None
 
     @classmethod
     def start(cls, surf, x, pts, face, uv, chunk):
@@ -397,6 +445,8 @@ class _State:
         else:
             step = self._gauss_newton_step(sel, x.dtype)
         tiny = step.abs().max(1).values < tolerance
+        if self.stale is not None:
+            tiny &= ~self.stale[sel]
         if bool(tiny.any()):
             self.converged[sel[tiny]] = True
             sel, step = sel[~tiny], step[~tiny]
@@ -427,6 +477,8 @@ class _State:
         self.du[sel] = torch.where(better[:, None], r.du, ju)
         self.dv[sel] = torch.where(better[:, None], r.dv, jv)
         self.entered[sel] = torch.where(better, entered, self.entered[sel])
+        if self.stale is not None:
+            self.stale[sel] &= ~better
         if newton:
             assert self.hessian is not None and self.second is not None
             for stored, new_d in zip(self.hessian, (r.duu, r.duv, r.dvv), strict=True):
@@ -451,6 +503,21 @@ class _State:
             for stored, d in zip(self.hessian, (r.duu, r.duv, r.dvv), strict=True):
                 stored[need] = d
             self.second[need] = True
+            if self.stale is not None:  # the same evaluation gives the current Jacobian
+                self.du[need], self.dv[need] = r.du, r.dv
+                self.stale[need] = False
+
+    def refresh_stale(self, surf, x, chunk):
+        """Evaluate the first derivatives of points that never took a step after a warm start
+        reused older ones (rare: every step that lowers the distance evaluates them), so that
+        the normals come from this surface."""
+        if self.stale is None:
+            return
+        need = torch.nonzero(self.stale).squeeze(1)
+        if need.numel():
+            _, du, dv = _evaluate_chunked(surf, x, self.face[need], self.uv[need], chunk, _FIRST)
+            self.du[need], self.dv[need] = du, dv
+            self.stale[need] = False
 
     def _newton_step(self, sel, dtype):
         """``(P, 2)`` damped Newton step on ``½|x − p|²``: Hessian ``JᵀJ + Σ r·x_ij``, or

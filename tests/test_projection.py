@@ -66,6 +66,49 @@ def test_warm_start_from_previous_foot_points(scene):
     assert np.mean(again.distance.numpy() <= cold.distance.numpy() + 1e-12) >= 0.999
 
 
+def test_warm_start_from_the_previous_basis_finds_the_same_foot_points(scene):
+    # The previous foot points' positions on the moved surface from their basis rows (one
+    # sparse product) and their old derivatives as the first round's Jacobian: the same foot
+    # points as a warm start that evaluates them, and normals of the moved surface.
+    surf, x, pts, _, diag = scene
+    first = foot_points(surf, x, pts)
+    assert first.du is not None and first.dv is not None
+    moved = x + 0.003 * diag * torch.sin(3.0 * x / diag)  # not a similarity: feet move
+    basis = surf.basis_csr(first.face, first.uv)
+    reused = foot_points(surf, moved, pts, previous=first, previous_basis=basis)
+    evaluated = foot_points(surf, moved, pts, previous=first)
+    gap = (reused.distance - evaluated.distance).abs() / diag
+    # (one point of the 20,000 ends 1e-8 of the diagonal apart, on the neighbouring face)
+    assert (gap < 1e-10).float().mean() > 0.999 and float(gap.max()) < 1e-6
+    assert (reused.face == evaluated.face).float().mean() > 0.999
+    r = surf.evaluate(moved, reused.face, reused.uv)
+    assert torch.allclose(reused.du, r.du) and torch.allclose(reused.dv, r.dv)
+    assert torch.allclose(reused.normal, r.normal, atol=1e-9)
+    # The old derivatives were not those of the moved surface: the reuse is a real one.
+    assert not torch.allclose(first.du, surf.evaluate(moved, first.face, first.uv).du)
+
+
+def test_a_previous_basis_of_other_points_is_rejected(scene):
+    surf, x, pts, _, _ = scene
+    first = foot_points(surf, x, pts)
+    basis = surf.basis_csr(first.face[:10], first.uv[:10])
+    with pytest.raises(ValueError, match=r"previous_basis must be \(points, vertices\)"):
+        foot_points(surf, x, pts, previous=first, previous_basis=basis)
+
+
+def test_refinement_can_leave_the_last_few_points_where_they_are(scene):
+    # Points left unconverged keep the closest parameters found so far: never closer than the
+    # true foot point, and all the others are the fully refined ones.
+    surf, x, pts, _, diag = scene
+    full = foot_points(surf, x, pts, tolerance=1e-9)
+    part = foot_points(surf, x, pts, tolerance=1e-9, unconverged=0.01)
+    left = ~part.converged
+    assert 0 < int(left.sum()) <= 0.01 * len(pts)
+    assert (part.distance >= full.distance - 1e-9 * diag).float().mean() > 0.999
+    done = part.converged & full.converged
+    assert torch.allclose(part.distance[done], full.distance[done], rtol=0, atol=1e-9 * diag)
+
+
 def test_points_far_inside_a_curved_surface_converge():
     # Gauss–Newton converges linearly, at a rate of about the distance over the radius of
     # curvature: points halfway to the centre of a sphere-like surface take ~30 rounds to reach
