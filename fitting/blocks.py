@@ -22,7 +22,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RowBlocks", "block_rows", "take_rows"]
+__all__ = ["BLOCK_OVERHEAD", "RowBlocks", "block_rows", "take_rows"]
+
+#: The cost of a block beyond its rows, in rows' worth (:func:`block_rows`' choice of ``P``):
+#: gathering its support and scatter-adding into it, and the per-block share of a batched
+#: product.  Bunny scan, 2,000 faces, one LSMR step of the Gauss–Newton solve (JAX, this
+#: project's 2-core machine; the foot points' rows ~15 per support, the thin plate's 12, the
+#: proximal rows 1): with 2 the foot points took blocks of 8 (5,632 of them) and a step 4.6–5.2
+#: ms; 4 to 6 chose blocks of 12 (3,968; the proximal rows blocks of 1) and 3.7–4.1 ms; 8 chose
+#: 16 (3,392) and 4.8–5.5 ms.
+BLOCK_OVERHEAD = 5
 
 
 @dataclass
@@ -111,8 +120,8 @@ def block_rows(
         index, value: padded rows, as :func:`fitting.objective.build_terms` makes them (rows of
             one patch have the same ``index`` row, padding included).
         rows_per_block: ``P``; a support with more rows spans several blocks.  Several: the
-            one with the least work, counted as ``B (P + 2)`` (a block's ``P`` rows of
-            products and about two rows' worth of gathering and scattering its support).
+            one with the least work, counted as ``B (P + BLOCK_OVERHEAD)`` (a block's ``P``
+            rows of products and what gathering and scattering its support costs, in rows).
 
     Returns:
         :class:`RowBlocks`, rows of a support in their order.
@@ -124,7 +133,7 @@ def block_rows(
     supports, owner = _unique_rows(index)
     order = np.argsort(owner, kind="stable")
     counts = np.bincount(owner, minlength=len(supports))
-    p = min(options, key=lambda q: int((-(-counts // q)).sum()) * (q + 2))
+    p = min(options, key=lambda q: int((-(-counts // q)).sum()) * (q + BLOCK_OVERHEAD))
     per_support = -(-counts // p)  # blocks of each support
     total = int(per_support.sum())
     first_row = np.r_[0, np.cumsum(counts)[:-1]]

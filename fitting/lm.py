@@ -263,9 +263,10 @@ def _grouped_rows(
     return arrays, entry, order
 
 
-#: Rows per block to choose from (:func:`pack_terms`): the foot points of a 2,000-face fit of
-#: the bunny scan number ~15 per control face, the thin-plate rows exactly 12.
-_ROWS_PER_BLOCK = (8, 12, 16)
+#: Rows per block to choose from (:func:`pack_terms`, :data:`fitting.blocks.BLOCK_OVERHEAD`):
+#: the foot points of a 2,000-face fit of the bunny scan number ~15 per control face, the
+#: thin-plate rows exactly 12, the proximal rows one per vertex (each its own support).
+_ROWS_PER_BLOCK = (1, 4, 8, 12, 16)
 
 
 def _headroom(needed: int) -> int:

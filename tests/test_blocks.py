@@ -8,7 +8,7 @@ import pytest
 import scipy.sparse as sp
 
 from fitting import blocks as blocks_module
-from fitting.blocks import block_rows, take_rows
+from fitting.blocks import BLOCK_OVERHEAD, block_rows, take_rows
 
 
 def _patch_rows(rng, rows=700, supports=40, width=28, columns=90):
@@ -60,8 +60,12 @@ def test_the_rows_per_block_with_the_least_work_is_chosen():
     index = np.repeat(np.arange(30)[:, None] * np.ones((1, 12), np.int64), 12, axis=0)
     value = np.ones(index.shape)
     assert block_rows(index, value, (8, 12, 16)).value.shape[1] == 12
-    # P = 8: 60 blocks, work 60 * 10; P = 16: 30 blocks, work 30 * 18.
+    # P = 8: 60 blocks, work 60 * (8 + 5); P = 16: 30 blocks, work 30 * (16 + 5).
+    assert BLOCK_OVERHEAD == 5
     assert block_rows(index, value, (8, 16)).value.shape[1] == 16
+    # Rows that each have a support of their own (the proximal rows) fill blocks of one.
+    own = np.arange(40)[:, None] + np.array([[0, 40, 80, 120]])
+    assert block_rows(own, np.ones(own.shape), (1, 4, 8, 12, 16)).value.shape[1] == 1
 
 
 def test_padding_and_width_buckets_keep_the_products():
