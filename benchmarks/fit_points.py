@@ -17,10 +17,10 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    subset's RMS keeps falling after the surface stopped getting closer to the scan (the surface
    bends towards the subset's points), so the protocol's points are the measure of the ratio.
    The first Gauss–Newton run compiles its solve (an empty compilation cache of its own, as the
-   first fit of that size on a machine); two more Adam / Gauss–Newton pairs, one in each
-   order, load the solve the protocol's 2,000-face fit compiled (as every later fit of that
-   size does) and show how much the ratio moves with this VM's speed, which drifts by up to
-   ~30 %.
+   first fit of that size on a machine); four more Adam / Gauss–Newton pairs, alternating
+   which runs first, load the solve the protocol's 2,000-face fit compiled (as every later fit
+   of that size does) and show how much the ratio moves with this VM's speed, which drifts by
+   up to ~30 % within minutes: their median is the steady-state ratio.
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
    counts, scored on the same points (exact point-to-triangle distances).  Each decimation is
@@ -315,6 +315,13 @@ def _plot(methods: dict[str, dict], path: Path, targets: dict[str, float]) -> No
     plt.close(fig)
 
 
+def _median(values: list[float | None]) -> float | None:
+    """The median of ``values``, or None where one is None (a method that never got there)."""
+    if not values or any(v is None for v in values):
+        return None
+    return float(np.median([float(v) for v in values if v is not None]))
+
+
 def _speedups(methods: dict[str, dict], adam: dict) -> dict:
     """Per measure: Adam's final RMS (of the mesh Adam returns, on the protocol's points; of
     its last mesh, on the fit subset) and when each method first reached it."""
@@ -407,11 +414,11 @@ def main() -> None:
                 f"peak {r['peak_mb']:.0f} MB"
             )
         # This VM's speed drifts by up to ~30 % within minutes, and these runs are sequential:
-        # two more Adam / Gauss-Newton pairs, in both orders, with the solve compiled before
-        # (20 Gauss-Newton iterations: it reaches Adam's final RMS in about 10).
+        # four more Adam / Gauss-Newton pairs, alternating which runs first, with the solve
+        # compiled before (20 Gauss-Newton iterations: it reaches Adam's final RMS in about 8).
         pairs = [
             {m: run_method(m, **({"iterations": 20} if m == "lm" else {})) for m in order}
-            for order in (("adam", "lm"), ("lm", "adam"))
+            for order in (("adam", "lm"), ("lm", "adam")) * (1 if quick else 2)
         ]
     ratios = _speedups(methods, methods["adam"])
     for key, label in _MEASURES.items():
@@ -427,8 +434,12 @@ def main() -> None:
         order = "adam first" if next(iter(pair)) == "adam" else "lm first"
         curves = {m: pair[m]["curve"] for m in pair}
         compiled.append({"order": order, **_speedups(pair, pair["adam"]), "curves": curves})
+    medians = {
+        key: _median([q[key]["lm"]["speedup_vs_adam"] for q in compiled]) for key in _MEASURES
+    }
     report["time_to_adam_final_compiled"] = {
         "lm_compilation": "loaded from the cache (compiled by the 2,000-face protocol fit)",
+        "median_speedup_vs_adam": medians,
         "pairs": compiled,
     }
     for key, label in _MEASURES.items():
@@ -444,6 +455,11 @@ def main() -> None:
                 + (f"{t_adam:.1f} s, " if t_adam else "never, ")
                 + (f"lm at {t_lm:.1f} s ({sp:.1f}x)" if t_lm and sp else "lm never")
             )
+        m = medians[key]
+        print(
+            f"median over the {len(compiled)} pairs, on {label}: "
+            + (f"{m:.1f}x" if m else "lm never reached Adam's final in some pair")
+        )
     # --quick writes its own picture, as it writes its own JSON: not over the full run's.
     suffix = "_quick" if quick else ""
     targets = {key: ratios[key]["target_rms"] for key in _MEASURES}
