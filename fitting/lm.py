@@ -23,11 +23,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from .blocks import block_rows, take_rows
 from .ell import BUCKET_WIDTHS
-from .objective import LinearTerms
+from .objective import LinearTerms, vertex_sums
 
 __all__ = [
     "CACHE_ENV",
@@ -501,16 +500,8 @@ def _block_jacobi(terms: LinearTerms, num_vertices: int) -> tuple[np.ndarray, np
     """
     blocks = np.zeros((num_vertices, 3, 3))
     for group in terms.groups():
-        # Σ w a² over each vertex's entries is Sᵀ w with S the rows' squared values: one sparse
-        # product per group for all its terms (the normal terms' six n_i n_j products as six
-        # columns) instead of a bincount per term and entry (bunny scan, 2,000 faces: 7 ms
-        # instead of 25 ms per solve).  The padded rows hold zeros, so S needs no sorting.
-        index = group[0]["index"]
-        rows, width = index.shape
-        squares = sp.csr_matrix(
-            (np.square(group[0]["value"]).ravel(), index.ravel(), np.arange(rows + 1) * width),
-            shape=(rows, num_vertices),
-        )
+        # One sum over the group's rows for all its terms: a normal term's six n_i n_j products
+        # (times its weight) as six columns, another term's weight as one.
         columns = []
         for t in group:
             w = t["weight"] / terms.diag**2
@@ -519,7 +510,9 @@ def _block_jacobi(terms: LinearTerms, num_vertices: int) -> tuple[np.ndarray, np
                 columns += [w * n[:, i] * n[:, j] for i, j in _UPPER]
             else:
                 columns.append(w)
-        sums = squares.T @ np.stack(columns, axis=1)  # (V, columns)
+        sums = vertex_sums(
+            group[0]["index"], group[0]["value"], np.stack(columns, axis=1), num_vertices
+        )  # (V, columns)
         c = 0
         for t in group:
             if "normal" in t:

@@ -404,6 +404,27 @@ def build_terms(
     return LinearTerms(terms=terms, diag=diag)
 
 
+def vertex_sums(
+    index: np.ndarray, value: np.ndarray, columns: np.ndarray, num_vertices: int
+) -> np.ndarray:
+    """``(V, C)`` sums over each vertex's entries of padded rows ``(index, value)`` (each
+    ``(R, K)``) of ``a² c``: the entry's squared value times its row's ``columns`` ``(R, C)``
+    (row weights, or weights times products of normal components).  The per-vertex stiffness
+    ``Σ w a²`` of :func:`proximal_term` and the diagonal blocks of ``JᵀJ`` of
+    :func:`fitting.lm.solve_lm`'s preconditioner.
+
+    One sparse product ``Sᵀ C`` with ``S`` the rows' squared values (``R × V``): the padded
+    entries hold zeros, so ``S`` needs no sorting (bunny scan, 2,000 faces, the preconditioner's
+    blocks: 7 ms instead of 25 ms with a bincount per term and block entry).
+    """
+    rows, width = index.shape
+    squares = sp.csr_matrix(
+        (np.square(value).ravel(), index.ravel(), np.arange(rows + 1) * width),
+        shape=(rows, num_vertices),
+    )
+    return np.asarray(squares.T @ columns)
+
+
 def proximal_term(terms: LinearTerms, vertices: np.ndarray, scale: float) -> dict[str, np.ndarray]:
     """Rows ``x_v − x_v⁰`` for every control vertex, weighted ``scale`` times the median
     per-vertex stiffness of the foot points' rows: the damping of a Gauss–Newton step.
@@ -431,10 +452,9 @@ def proximal_term(terms: LinearTerms, vertices: np.ndarray, scale: float) -> dic
         padded to the width the solvers' buckets start at).
     """
     group = terms.groups()[0]
-    index = group[0]["index"]
-    coef = sum((t["value"] ** 2 * t["weight"][:, None] for t in group), np.zeros(index.shape))
     num_vertices = len(vertices)
-    stiffness = np.bincount(index.ravel(), coef.ravel(), minlength=num_vertices)
+    weight_sum = sum(t["weight"] for t in group)[:, None]  # the group's terms share its rows
+    stiffness = vertex_sums(group[0]["index"], group[0]["value"], weight_sum, num_vertices)[:, 0]
     seen = stiffness[stiffness > 0]
     weight = scale * (float(np.median(seen)) if seen.size else 1.0)
     rows = np.zeros((num_vertices, 4), dtype=np.int64)
