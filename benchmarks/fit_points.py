@@ -17,10 +17,11 @@ Prints tables and writes ``benchmarks/results/fit_points.json`` and a time-to-ac
    subset's RMS keeps falling after the surface stopped getting closer to the scan (the surface
    bends towards the subset's points), so the protocol's points are the measure of the ratio.
    The first Gauss–Newton run compiles its solve (an empty compilation cache of its own, as the
-   first fit of that size on a machine); four more Adam / Gauss–Newton pairs, alternating
-   which runs first, load the solve the protocol's 2,000-face fit compiled (as every later fit
-   of that size does) and show how much the ratio moves with this VM's speed, which drifts by
-   up to ~30 % within minutes: their median is the steady-state ratio.
+   first fit of that size on a machine); four more Adam / Gauss–Newton pairs (two with
+   ``--quick``), alternating which runs first, load the solve the protocol's 2,000-face fit
+   compiled (as every later fit of that size does) and show how much the ratio moves with
+   this VM's speed, which drifts by up to ~30 % within minutes: their median is the
+   steady-state ratio.
 3. **Face counts**: 1,000 / 2,000 / 5,000-face control meshes against quadric decimations
    (trimesh + fast-simplification) of Stanford's 69k-face reconstruction with the same face
    counts, scored on the same points (exact point-to-triangle distances).  Each decimation is
